@@ -216,6 +216,7 @@ class Simulator:
         delayed = [i for i, link in enumerate(self.motor_links) if link.in_flight]
         for _ in range(steps):
             self.t_s += dt
+            self.world.set_time(self.t_s)      # moving obstacles step with the physics
             for i in delayed:
                 self._apply_motor_frames(i)
             self.motors.step(dt, self.t_s)

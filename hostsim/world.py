@@ -1,9 +1,12 @@
-"""The static world: obstacles, arena walls, collision resolution and ray queries.
+"""The world: obstacles (static or moving), arena walls, collision resolution and ray queries.
 
 Coordinates are metres in the world frame. Robots are discs of radius ``body_radius_m`` centred
 on their pose (N, 3) ``[x, y, theta]``. Obstacles are circles and simple polygons (either
 winding, convex or not); the optional arena is an axis-aligned rectangle of four walls that the
-robots stay inside. Everything here is pure numpy and deterministic.
+robots stay inside. An obstacle may move (``hostsim.motion``: it translates by an offset that is
+a function of simulated time); ``World.set_time`` places every moving obstacle, and every query
+after it (collisions, rays, line of sight) sees them there. Everything here is pure numpy and
+deterministic.
 
 Contact keys (hashable tuples of Python ints):
   ("robot", i, j)     robots i < j touch or overlap
@@ -18,6 +21,8 @@ from dataclasses import dataclass
 from typing import Sequence, Union
 
 import numpy as np
+
+from hostsim.motion import Motion, make_motion
 
 OVERLAP_TOL_M = 1e-9      # relaxation stops once no overlap is deeper than this
 CONTACT_SLOP_M = 1e-6     # a gap below this counts as contact, so resting contact persists
@@ -154,14 +159,50 @@ class World:
     """
 
     def __init__(self, obstacles: Sequence[Obstacle] = (),
-                 arena: tuple[float, float, float, float] | None = None):
+                 arena: tuple[float, float, float, float] | None = None,
+                 motions: Sequence[Motion | None] | None = None):
         self.obstacles: tuple[Obstacle, ...] = tuple(obstacles)
         for k, ob in enumerate(self.obstacles):
             if not isinstance(ob, (Circle, Polygon)):
                 raise TypeError(f"obstacle {k} is {type(ob).__name__}, not Circle or Polygon")
         self.arena = None if arena is None else _check_arena(arena)
+        motions = tuple(motions) if motions is not None else ()
+        if len(motions) not in (0, len(self.obstacles)):
+            raise ValueError(f"motions has {len(motions)} entries for {len(self.obstacles)} obstacles")
+        self.motions: tuple[Motion | None, ...] = motions or (None,) * len(self.obstacles)
+        self.moving = np.array([mo is not None for mo in self.motions], dtype=bool)
+        self.t_s = 0.0
         self._build_circles()
         self._build_polygons()
+        self._build_ray_segments()
+        if self.moving.any():
+            self._base = (self._circ_c.copy(), self._pa.copy(), self._pb.copy(), self._poly_bbox.copy(),
+                          [(a.copy(), b.copy()) for a, b in self._poly_edges])
+            self.set_time(0.0)
+
+    # ----------------------------------------------------------------- moving obstacles
+
+    def offsets(self, t_s: float) -> np.ndarray:
+        """(K, 2) m: each obstacle's displacement from its defined position at time t (0 if static)."""
+        off = np.zeros((len(self.obstacles), 2))
+        for k, mo in enumerate(self.motions):
+            if mo is not None:
+                off[k] = mo.offset(t_s)
+        return off
+
+    def set_time(self, t_s: float) -> None:
+        """Place the moving obstacles where they are at simulated time t (no-op if none move)."""
+        self.t_s = float(t_s)
+        if not self.moving.any():
+            return
+        off = self.offsets(t_s)
+        circ_c, pa, pb, bbox, edges = self._base
+        self._circ_c = circ_c + off[self._circ_k]
+        po = off[self._poly_k]                               # (P, 2)
+        self._pa = pa + po[:, None, :]
+        self._pb = pb + po[:, None, :]
+        self._poly_bbox = bbox + np.tile(po, 2)
+        self._poly_edges = [(a + o, b + o) for (a, b), o in zip(edges, po)]
         self._build_ray_segments()
 
     # ----------------------------------------------------------------- precomputation
@@ -421,6 +462,22 @@ class World:
             if len(centres):
                 best = np.minimum(best, _ray_circles(o, d, centres, radii, float(max_range)))
         return best
+
+
+def world_from_tables(obstacles: Sequence[dict], arena=None, seed: int = 0) -> World:
+    """A World from scenario-style tables ({"type": "circle", "center", "radius"} or
+    {"type": "polygon", "points"}, each with an optional "motion", see hostsim.motion); the
+    random draws of obstacle k's motion are seeded by (seed, k)."""
+    obs, motions = [], []
+    for k, d in enumerate(obstacles):
+        if d["type"] == "circle":
+            obs.append(Circle(tuple(d["center"]), float(d["radius"])))
+        elif d["type"] == "polygon":
+            obs.append(Polygon(tuple(tuple(p) for p in d["points"])))
+        else:
+            raise ValueError(f"obstacle {k}: unknown type {d['type']!r}")
+        motions.append(make_motion(d.get("motion"), seed, k))
+    return World(obs, None if arena is None else tuple(arena), motions)
 
 
 class CollisionCounter:

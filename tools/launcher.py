@@ -30,7 +30,7 @@ from hostsim.faults import FaultPlan, radio_partitions
 from hostsim.radio import PathLoss, RadioChannel
 from hostsim.sim import STREAM_START, Simulator
 from hostsim.start import start_poses
-from hostsim.world import Circle, Polygon, World
+from hostsim.world import World, world_from_tables
 
 from . import results as res
 from .scenario import Scenario
@@ -75,15 +75,10 @@ def telemetry_names(sc: Scenario) -> tuple[str, ...]:
 
 
 def build_world(sc: Scenario) -> World:
-    obstacles = []
-    for ob in sc.world.obstacles:
-        d = ob if isinstance(ob, dict) else asdict(ob)
-        if d["type"] == "circle":
-            obstacles.append(Circle(tuple(d["center"]), float(d["radius"])))
-        else:
-            obstacles.append(Polygon(tuple(tuple(p) for p in d["points"])))
+    """The scenario's world; moving obstacles' random draws are seeded by (run seed, index)."""
+    tables = [ob if isinstance(ob, dict) else asdict(ob) for ob in sc.world.obstacles]
     arena = None if sc.world.arena in (None, "none") else tuple(sc.world.arena)
-    return World(obstacles, arena)
+    return world_from_tables(tables, arena, sc.run.seed)
 
 
 def build_radio(sc: Scenario, events: list[dict]) -> RadioChannel:

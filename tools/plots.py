@@ -21,13 +21,18 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
              edges: Sequence[tuple[int, int]] = (),
              series: Mapping[str, np.ndarray] | None = None, title: str = "",
              threshold: float | None = CONVERGED_E_D, body_radius_m: float = 0.18,
-             dpi: int = 110) -> Path:
+             obstacle_offsets: np.ndarray | None = None, goals: Sequence[np.ndarray] = (),
+             secondary: Mapping[str, np.ndarray] | None = None, dpi: int = 110) -> Path:
     """Write a PNG: left, the trajectories; right, the series over time. Returns the path.
 
     t (T,) s; poses (T, N, 3) [x m, y m, theta rad]; obstacles as scenario dicts
     ({"type": "circle", "center": [x, y], "radius": r} / {"type": "polygon", "points": [...]})
     or objects with ``to_dict()``; arena (xmin, ymin, xmax, ymax) m or None; edges (i, j) drawn
-    between final positions; series name -> (T,) values, drawn with the threshold line.
+    between final positions; series name -> (T,) values, drawn with the threshold line;
+    secondary name -> (T,) values on a second y axis (e.g. the tension energy).
+    obstacle_offsets (T, K, 2) m: moving obstacles' displacement over time (their path is drawn
+    dotted, their start outline dashed, the obstacle itself where it is at the end); goals: one
+    (T, 2) or (2,) position track per goal beacon, drawn as a star (and its path if it moves).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -37,9 +42,10 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
     fig = Figure(figsize=(12.0, 5.5))
     FigureCanvasAgg(fig)
     left, right = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.1]})
-    _draw_world(left, obstacles, arena)
+    _draw_world(left, obstacles, arena, obstacle_offsets)
+    _draw_goals(left, goals)
     _draw_trajectories(left, poses, edges, body_radius_m)
-    _draw_series(right, t, series or {}, threshold)
+    _draw_series(right, t, series or {}, threshold, secondary or {})
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -49,23 +55,43 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
     return out
 
 
-def _draw_world(ax, obstacles: Sequence[Any], arena: Box | None) -> None:
-    """Obstacles (grey) and arena walls (black) in world coordinates."""
+def _draw_world(ax, obstacles: Sequence[Any], arena: Box | None,
+                offsets: np.ndarray | None = None) -> None:
+    """Obstacles (grey) and arena walls (black) in world coordinates; a moving obstacle at its
+    final place, with its start outline dashed and its path dotted."""
     from matplotlib.patches import Circle, Polygon, Rectangle
 
-    for o in obstacles:
+    for k, o in enumerate(obstacles):
         o = o.to_dict() if hasattr(o, "to_dict") else o
-        if o["type"] == "circle":
-            ax.add_patch(Circle(tuple(o["center"]), o["radius"], fc="0.75", ec="0.4"))
-        elif o["type"] == "polygon":
-            ax.add_patch(Polygon(np.asarray(o["points"], dtype=float), closed=True, fc="0.75",
-                                 ec="0.4"))
-        else:
-            raise ValueError(f"unknown obstacle type {o['type']!r}")
+        track = None if offsets is None or not np.any(offsets[:, k]) else offsets[:, k]
+        shapes = [(track[-1], dict(fc="0.75", ec="0.4")), (track[0], dict(fill=False, ec="0.5", ls="--"))] \
+            if track is not None else [((0.0, 0.0), dict(fc="0.75", ec="0.4"))]
+        for (dx, dy), style in shapes:
+            if o["type"] == "circle":
+                cx, cy = o["center"]
+                ax.add_patch(Circle((cx + dx, cy + dy), o["radius"], **style))
+                ref = (cx, cy)
+            elif o["type"] == "polygon":
+                pts = np.asarray(o["points"], dtype=float)
+                ax.add_patch(Polygon(pts + (dx, dy), closed=True, **style))
+                ref = tuple(pts.mean(axis=0))
+            else:
+                raise ValueError(f"unknown obstacle type {o['type']!r}")
+        if track is not None:
+            ax.plot(ref[0] + track[:, 0], ref[1] + track[:, 1], ":", color="0.45", lw=0.8)
     if arena is not None:
         xmin, ymin, xmax, ymax = arena
         ax.add_patch(Rectangle((xmin, ymin), xmax - xmin, ymax - ymin, fill=False, ec="k",
                                lw=2.0))
+
+
+def _draw_goals(ax, goals: Sequence[np.ndarray]) -> None:
+    """Goal beacons: a star where each is at the end, its path dotted if it moves."""
+    for g in goals:
+        g = np.asarray(g, dtype=float).reshape(-1, 2)
+        if len(g) > 1 and np.ptp(g, axis=0).any():
+            ax.plot(g[:, 0], g[:, 1], ":", color="goldenrod", lw=1.0, zorder=2)
+        ax.plot(g[-1, 0], g[-1, 1], "*", color="goldenrod", mec="k", mew=0.5, ms=13, zorder=6)
 
 
 def _draw_trajectories(ax, poses: np.ndarray, edges: Sequence[tuple[int, int]],
@@ -98,15 +124,28 @@ def _draw_trajectories(ax, poses: np.ndarray, edges: Sequence[tuple[int, int]],
     ax.grid(True, lw=0.3)
 
 
-def _draw_series(ax, t: np.ndarray, series: Mapping[str, np.ndarray], threshold: float | None) -> None:
+def _draw_series(ax, t: np.ndarray, series: Mapping[str, np.ndarray], threshold: float | None,
+                 secondary: Mapping[str, np.ndarray] | None = None) -> None:
+    lines = []
     for name, values in series.items():
-        values = np.asarray(values, dtype=np.float64)
-        if values.shape != t.shape:
-            raise ValueError(f"series {name!r} has shape {values.shape}, t has {t.shape}")
-        ax.plot(t, values, lw=1.2, label=name)
+        lines += ax.plot(t, _checked(name, values, t), lw=1.2, label=name)
     if threshold is not None:          # E_D's convergence threshold; other series have none
-        ax.axhline(threshold, color="0.3", ls="--", lw=0.8, label=f"threshold {threshold:g}")
+        lines.append(ax.axhline(threshold, color="0.3", ls="--", lw=0.8, label=f"threshold {threshold:g}"))
+    if secondary:
+        ax2 = ax.twinx()
+        for k, (name, values) in enumerate(secondary.items()):
+            lines += ax2.plot(t, _checked(name, values, t), lw=1.0, color=f"C{len(series) + k + 1}",
+                              label=f"{name} (right axis)")
+        ax2.set_ylabel(", ".join(secondary))
     ax.set_xlabel("t [s]")
     ax.set_title("metrics")
     ax.grid(True, lw=0.3)
-    ax.legend(loc="upper right", fontsize=8)
+    if lines:
+        ax.legend(handles=lines, loc="upper right", fontsize=8)
+
+
+def _checked(name: str, values, t: np.ndarray) -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64)
+    if values.shape != t.shape:
+        raise ValueError(f"series {name!r} has shape {values.shape}, t has {t.shape}")
+    return values

@@ -182,14 +182,46 @@ def write_results(out_dir: Path, sc: Scenario, result, metrics: dict, series: di
     if "energy" in series:
         np.savetxt(out_dir / "energy.csv", np.column_stack([result.t, series["energy"]]), delimiter=",",
                    header="t_s,energy_m2", comments="")
+    offsets = obstacle_tracks(sim.world, result.t) if sim is not None else None
+    if offsets is not None:
+        write_obstacles(out_dir, result.t, offsets, sim.world.moving)
     plotted = {k: series[k] for k in (E_D_SERIES, GROUPS_SERIES) if k in series}
     if len(result.t):
         from .plots import plot_run
-        obstacles = [ob if isinstance(ob, dict) else ob.__dict__ for ob in sc.world.obstacles]
+        obstacles = [ob.to_dict() if hasattr(ob, "to_dict") else ob for ob in sc.world.obstacles]
         arena = None if sc.world.arena in (None, "none") else sc.world.arena
+        if sc.formation.shape == "lattice":     # the lattice snapshot: links near d_u at the end
+            edges = lattice_links(result.poses[-1], sc.formation.edge_m)
         plot_run(out_dir / "plot.png", result.t, result.poses, obstacles=obstacles, arena=arena,
                  edges=edges, series=plotted, title=f"{sc.name}: {sc.run.robots} robots, {sc.app.name}",
-                 threshold=0.05 if E_D_SERIES in plotted else None)
+                 threshold=0.05 if E_D_SERIES in plotted else None, obstacle_offsets=offsets,
+                 goals=goal_tracks(sim, result.t) if sim is not None else (),
+                 secondary={"tension energy [m²]": series["energy"]} if "energy" in series else None)
+
+
+def lattice_links(final: np.ndarray, d_u: float) -> list[tuple[int, int]]:
+    """Pairs closer than 1.3 d_u (the lattice_quality pairs) at one instant."""
+    xy = np.asarray(final)[:, :2]
+    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    i, j = np.nonzero(np.triu(d < 1.3 * d_u, 1))
+    return list(zip(i.tolist(), j.tolist()))
+
+
+def obstacle_tracks(world, t: np.ndarray) -> np.ndarray | None:
+    """(T, K, 2) m: every obstacle's displacement at each recorded time; None if none moves."""
+    if not world.moving.any():
+        return None
+    return np.array([world.offsets(tk) for tk in t]).reshape(len(t), len(world.obstacles), 2)
+
+
+def write_obstacles(out_dir: Path, t: np.ndarray, offsets: np.ndarray, moving: np.ndarray) -> None:
+    """obstacles.csv: each moving obstacle's displacement from its defined position over time."""
+    with open(out_dir / "obstacles.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", "obstacle", "dx_m", "dy_m"])
+        for k in range(len(t)):
+            for o in np.flatnonzero(moving):
+                w.writerow([repr(float(t[k])), int(o), repr(float(offsets[k, o, 0])), repr(float(offsets[k, o, 1]))])
 
 
 def _fmt(x, spec: str = ".3f", unit: str = "") -> str:

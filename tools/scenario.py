@@ -30,6 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from firmware_py import app as fw_app
 from bus.impairments import LinkSpec
+from hostsim.motion import make_motion
 from hostsim.spec import RobotSpec
 
 __all__ = [
@@ -77,6 +78,7 @@ class CircleObstacle:
     center: tuple[float, float]
     radius: float
     type: str = "circle"
+    motion: dict | None = field(default=None, hash=False)   # hostsim.motion table; None = static
 
     def __post_init__(self) -> None:
         if self.type != "circle":
@@ -86,7 +88,8 @@ class CircleObstacle:
         object.__setattr__(self, "radius", float(self.radius))
 
     def to_dict(self) -> dict:
-        return {"type": self.type, "center": list(self.center), "radius": self.radius}
+        d = {"type": self.type, "center": list(self.center), "radius": self.radius}
+        return {**d, "motion": _motion_dict(self.motion)} if self.motion else d
 
 
 @dataclass(frozen=True)
@@ -94,6 +97,7 @@ class PolygonObstacle:
     """A simple polygon obstacle: >= 3 vertices (x, y) in m, either winding, closed implicitly."""
     points: tuple[tuple[float, float], ...]
     type: str = "polygon"
+    motion: dict | None = field(default=None, hash=False)   # hostsim.motion table; None = static
 
     def __post_init__(self) -> None:
         if self.type != "polygon":
@@ -101,10 +105,16 @@ class PolygonObstacle:
         object.__setattr__(self, "points", tuple(tuple(float(c) for c in p) for p in self.points))
 
     def to_dict(self) -> dict:
-        return {"type": self.type, "points": [list(p) for p in self.points]}
+        d = {"type": self.type, "points": [list(p) for p in self.points]}
+        return {**d, "motion": _motion_dict(self.motion)} if self.motion else d
 
 
 Obstacle = CircleObstacle | PolygonObstacle
+
+
+def _motion_dict(motion: dict) -> dict:
+    return {k: [list(p) for p in v] if k == "points" else (list(v) if isinstance(v, tuple) else v)
+            for k, v in motion.items()}
 
 
 @dataclass(frozen=True)
@@ -738,6 +748,34 @@ def _world(ctx: _Ctx, raw: dict) -> WorldConfig:
 
 
 _OBSTACLE_KEYS = {"circle": ("type", "center", "radius"), "polygon": ("type", "points")}
+_MOTION_KEYS: dict[str, dict[str, Check]] = {          # hostsim.motion's kinds; * = required
+    "waypoints": {"points*": _list, "repeat": _choice("hold", "loop", "bounce")},
+    "velocity": {"velocity*": _vec(2, "[vx, vy]")},
+    "random-waypoint": {"extent*": _vec(2, "[ax, ay]"), "speed_mps*": _float(gt=0), "pause_s": _float(ge=0)},
+}
+
+
+def _motion(ctx: _Ctx, raw: object, path: str) -> dict:
+    """An obstacle's ``motion`` table, checked by building it (hostsim.motion)."""
+    example = '{type = "waypoints", points = [[t_s, dx, dy], ...]}'
+    if not isinstance(raw, dict) or "type" not in raw:
+        raise ctx.error(path, f"{path} must be a table with a type ({', '.join(_MOTION_KEYS)}), "
+                              f"like {example}, got {_fmt(raw)}")
+    kind = ctx.value(f"{path}.type", raw["type"], _choice(*_MOTION_KEYS))
+    checks = {k.rstrip("*"): c for k, c in _MOTION_KEYS[kind].items()}
+    ctx.keys(raw, ["type", *checks], f"{path}.")
+    for k in _MOTION_KEYS[kind]:
+        if k.endswith("*") and k[:-1] not in raw:
+            raise ctx.error(f"{path}.{k[:-1]}", f"{path}.{k[:-1]} is required for a {kind} motion")
+    out = {"type": kind, **{k: ctx.value(f"{path}.{k}", v, checks[k]) for k, v in raw.items() if k != "type"}}
+    if kind == "waypoints":
+        out["points"] = tuple(tuple(ctx.value(f"{path}.points[{i}]", p, _vec(3, "[t_s, dx, dy]")))
+                              for i, p in enumerate(out["points"]))
+    try:
+        make_motion(out)
+    except ValueError as exc:
+        raise ctx.error(path, f"{path}: {exc}") from None
+    return out
 
 
 def _obstacle(ctx: _Ctx, raw: object, path: str) -> Obstacle:
@@ -747,16 +785,18 @@ def _obstacle(ctx: _Ctx, raw: object, path: str) -> Obstacle:
     if "type" not in raw:
         raise ctx.error(f"{path}.type", f"{path}.type is required: 'circle' or 'polygon'")
     kind = ctx.value(f"{path}.type", raw["type"], _choice(*_OBSTACLE_KEYS))
-    ctx.keys(raw, _OBSTACLE_KEYS[kind], f"{path}.")
+    ctx.keys(raw, [*_OBSTACLE_KEYS[kind], "motion"], f"{path}.")
     for k in _OBSTACLE_KEYS[kind]:
         if k not in raw:
             raise ctx.error(f"{path}.{k}", f"{path}.{k} is required for a {kind} obstacle")
+    motion = _motion(ctx, raw["motion"], f"{path}.motion") if "motion" in raw else None
     if kind == "circle":
         return CircleObstacle(center=ctx.value(f"{path}.center", raw["center"],
                                                _vec(2, "[x, y]")),
-                              radius=ctx.value(f"{path}.radius", raw["radius"], _float(gt=0)))
+                              radius=ctx.value(f"{path}.radius", raw["radius"], _float(gt=0)),
+                              motion=motion)
     points = ctx.value(f"{path}.points", raw["points"], _points)
-    return PolygonObstacle(points=points)
+    return PolygonObstacle(points=points, motion=motion)
 
 
 def _points(v: object) -> tuple[tuple[float, float], ...]:
