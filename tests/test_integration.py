@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from conftest import children_of, pid_alive, wait_until
@@ -276,3 +277,29 @@ def test_lft_followers_keep_up_with_a_figure_eight(run):
     m = run("lft-figure-eight").metrics
     assert m["completed"] and m["collisions"] == 0 and m["min_pair_distance_m"] > 0.5
     assert m["formation_error_mean"] < 0.5 and m["orientation_error_mean"] < 0.5
+
+
+@pytest.mark.parametrize("name, eta_min", [("lft-outer-posts", 0.03), ("lft-inner-loop", 0.1)])
+def test_lft_figure_eight_among_static_obstacles(run, name, eta_min):
+    """seed 001 S1-II A (posts at the outer edges) and B (obstacles inside the loops): the
+    followers sense them (eta), keep clear and stay in formation within a bound."""
+    m = run(name).metrics
+    assert m["completed"] and m["collisions"] == 0 and m["min_pair_distance_m"] > 0.5
+    assert m["obstacle_density_mean"] > eta_min
+    assert m["formation_error_mean"] < 0.55 and m["formation_error_final"] < 0.5
+
+
+def test_lft_leader_gives_way_to_a_person_crossing(run):
+    """seed 001 S1-III: a 0.25 m disc walks across the leader's path at 0.8 m/s; the robots see
+    it only with their rings, brake and pass behind it without touching it."""
+    out = run("lft-crossing", duration_s=12.0)
+    m = out.metrics
+    assert m["completed"] and m["collisions"] == 0
+    track = np.loadtxt(out.out_dir / "obstacles.csv", delimiter=",", skiprows=1)   # t, k, dx, dy
+    t, poses = out.result.t, out.result.poses
+    assert track[:, 0].tolist() == t.tolist() and np.ptp(track[:, 3]) > 8.0          # it walked
+    person = np.array([1.5, 4.0]) + track[:, 2:4]
+    gap = np.hypot(*(poses[:, :, :2] - person[:, None, :]).transpose(2, 0, 1)) - 0.25 - 0.18
+    assert gap.min() > 0.05
+    v = np.hypot(*np.diff(poses[:, 0, :2], axis=0).T) / np.diff(t)
+    assert v[(t[1:] > 2.5) & (t[1:] < 5.0)].min() < 0.3 < v[(t[1:] > 7.0)].min()   # slowed, then on
