@@ -3,7 +3,9 @@
 N differential-drive robots (wheel radius 0.06 m, axle 0.28 m, max wheel speed 12.5 rad/s),
 control at 10 Hz: each tick every robot gets an exact range-and-bearing reading of every other
 robot within 10 m, a proximity ring that reads its maximum (no obstacles) and the radio
-payloads all robots broadcast on the previous tick; its (v, omega) is turned into wheel speeds,
+payloads all robots broadcast on the previous tick, and (``run(goals=...)``) the range and
+bearing of every goal beacon within ``beacon_range_m``, in ``obs.goals`` in the order given;
+its (v, omega) is turned into wheel speeds,
 saturated keeping the curvature, and integrated exactly (circular arcs) in a few sub-steps.
 By default the wheels follow their set-points at once; ``run(motors=True)`` adds hostsim's
 motor response (50 ms first-order lag, 25 rad/s^2 acceleration limit). Bodies are not
@@ -14,6 +16,8 @@ Metrics:
     graph neighbours of |r_ij - d_ij| / d_ij.
   * shape error: RMS distance between the positions and ``polygon_positions`` after the best
     rotation, translation and reflection (orthogonal Procrustes, no scaling), divided by d.
+  * with goals: the centroid per tick, its distance to goal 0 and the distance of the robot
+    nearest to goal 0.
 This is not the project's simulator (hostsim); it exists so the app can be tested alone.
 """
 from __future__ import annotations
@@ -36,6 +40,7 @@ PROX_BEAMS = 8           # proximity ring size
 PROX_MAX_M = 0.5         # proximity reading meaning "no hit"
 ARENA_M = 4.0            # random starts in an ARENA_M x ARENA_M square
 MIN_SEP_M = 0.5          # minimum start separation
+BEACON_RANGE_M = 50.0    # goal-beacon sensor range (default: every goal in sight)
 
 
 def wrap(a):
@@ -107,6 +112,9 @@ class RunResult:
     energy: np.ndarray              # (T,) total tension energy as robot 0 learns it (radio)
     min_pair_m: np.ndarray          # (T,) minimum pair distance at the end of each tick
     final_poses: np.ndarray         # (n, 3)
+    centroid: np.ndarray            # (T, 2) formation centroid
+    goal_dist: np.ndarray           # (T,) centroid to goal 0 (nan without goals)
+    goal_nearest_m: np.ndarray      # (T,) nearest robot centre to goal 0 (nan without goals)
     stop: str                       # "converged", "still" or "time"
     apps: list = field(repr=False, default_factory=list)
 
@@ -144,7 +152,8 @@ def run(n: int, seed: int, params: dict | None = None, t_max_s: float = 60.0,
         poses: np.ndarray | None = None, stop_e_d: float | None = 0.01,
         stop_shape: float = 0.01, stop_hold_s: float = 2.0, stop_still_s: float | None = None,
         still_tol_m: float = 0.01, motors: bool = False,
-        geometry: Geometry | None = None) -> RunResult:
+        geometry: Geometry | None = None, goals=(),
+        beacon_range_m: float = BEACON_RANGE_M) -> RunResult:
     """Simulate n robots running rf-polygon from ``poses`` (default: ``random_start(n, seed)``).
 
     Stops at t_max_s ("time"); or once E_D < stop_e_d and shape error < stop_shape have held
@@ -152,7 +161,9 @@ def run(n: int, seed: int, params: dict | None = None, t_max_s: float = 60.0,
     still_tol_m in the last stop_still_s ("still"; None: never; meant for runs that cannot
     leave a standstill on their own, e.g. without avoidance). ``motors``: the wheels follow
     their set-points with hostsim's first-order lag MOTOR_TAU_S and acceleration limit
-    WHEEL_ACCEL_RAD_S2 instead of instantly. Robot i's app gets ``random.Random(seed * 1000 + i)``.
+    WHEEL_ACCEL_RAD_S2 instead of instantly. ``goals``: goal beacons, each a fixed (x, y) or a
+    function t -> (x, y); a robot senses those within beacon_range_m. Robot i's app gets
+    ``random.Random(seed * 1000 + i)``.
     """
     geo = geometry or Geometry()
     params = dict(params or {})
@@ -168,7 +179,9 @@ def run(n: int, seed: int, params: dict | None = None, t_max_s: float = 60.0,
     wheels = np.zeros((n, 2))                                 # actual wheel speeds, rad/s
     prox = [PROX_MAX_M] * PROX_BEAMS
     radio_prev: list[bytes | None] = [None] * n
+    goal_fns = [g if callable(g) else (lambda t, g=g: g) for g in goals]
     ts, eds, shapes, energies, mins = [], [], [], [], []
+    cents, gdists, gnear = [], [], []
     below = 0
     stop = "time"
     for tick in range(ticks):
@@ -180,12 +193,20 @@ def run(n: int, seed: int, params: dict | None = None, t_max_s: float = 60.0,
         v = np.empty(n)
         w = np.empty(n)
         radio_now: list[bytes | None] = [None] * n
+        gpos = [np.asarray(f(t_s), dtype=float) for f in goal_fns]
         for i in range(n):
             nbs = [Neighbour(j, float(rng_m[i, j]), float(bear[i, j]))
                    for j in range(n) if j != i and rng_m[i, j] <= SENSOR_RANGE_M]
             rx = [(j, radio_prev[j]) for j in range(n) if j != i and radio_prev[j] is not None]
+            gl = []
+            for g in gpos:
+                gd = g - pose[i, :2]
+                rg = float(np.hypot(gd[0], gd[1]))
+                if rg <= beacon_range_m:
+                    gl.append((rg, float(wrap(np.arctan2(gd[1], gd[0]) - pose[i, 2]))))
             obs = Observation(tick=tick, t_s=t_s, dt_s=DT_S, neighbours=nbs,
-                              proximity_m=list(prox), proximity_max_m=PROX_MAX_M, radio=rx)
+                              proximity_m=list(prox), proximity_max_m=PROX_MAX_M, radio=rx,
+                              goals=gl)
             cmd = apps[i].step(obs)
             v[i], w[i] = cmd.v_mps, cmd.omega_rad_s
             radio_now[i] = cmd.radio
@@ -198,6 +219,15 @@ def run(n: int, seed: int, params: dict | None = None, t_max_s: float = 60.0,
         shapes.append(sh)
         energies.append(apps[0].e_total)
         mins.append(min_pair_distance(pose))
+        cent = pose[:, :2].mean(axis=0)
+        cents.append(cent)
+        if goal_fns:
+            g0 = np.asarray(goal_fns[0](t_s + DT_S), dtype=float)
+            gdists.append(float(np.hypot(*(cent - g0))))
+            gnear.append(float(np.hypot(*(pose[:, :2] - g0).T).min()))
+        else:
+            gdists.append(np.nan)
+            gnear.append(np.nan)
         if stop_e_d is not None:
             below = below + 1 if (ed < stop_e_d and sh < stop_shape) else 0
             if below >= hold_ticks:
@@ -211,7 +241,8 @@ def run(n: int, seed: int, params: dict | None = None, t_max_s: float = 60.0,
                     stop = "still"
                     break
     return RunResult(n, seed, np.array(ts), np.array(eds), np.array(shapes),
-                     np.array(energies), np.array(mins), pose.copy(), stop, apps)
+                     np.array(energies), np.array(mins), pose.copy(), np.array(cents),
+                     np.array(gdists), np.array(gnear), stop, apps)
 
 
 def integrate(pose: np.ndarray, v: np.ndarray, w: np.ndarray, r_w: float, axle: float,

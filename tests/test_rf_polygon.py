@@ -583,3 +583,120 @@ def test_true_polygon_start_stays():
 def test_seed_options_also_converge(params):
     r = H.run(5, 0, params, t_max_s=40.0, stop_e_d=0.02, stop_shape=0.02)
     assert r.true_polygon
+
+
+# ----------------------------------------------------------------------------------------
+# target input (goal beacon 0, seed eqs. 59-61, Table 2)
+# ----------------------------------------------------------------------------------------
+def gobs(neighbours=(), goals=(), **kw) -> Observation:
+    o = obs(neighbours, **kw)
+    o.goals = [tuple(map(float, g)) for g in goals]
+    return o
+
+
+def test_target_off_by_default_ignores_beacons():
+    assert RfPolygon.DEFAULTS["target"] is False
+    view = polygon_view(8, 0, scale={1: 1.2})
+    plain = make(0, 8).step(obs(view))
+    app = make(0, 8)
+    seen = app.step(gobs(view, goals=[(3.0, 0.7)]))
+    assert seen == plain and not app.target_active and app.u_target == (0.0, 0.0)
+
+
+def test_target_turns_toward_the_beacon_when_free_and_is_off_near_obstacles():
+    p = RfPolygon.DEFAULTS
+    pull = p["target_k"] * p["target_ramp_m"]          # 0.5 move 2 k_t rho, rho saturated
+    for heading in ("own", "centroid"):
+        # Robot 0 of a pair at rest (neighbour at exactly d): only the target term acts.
+        app = make(0, 2, target=True, target_heading=heading, **NO_SLEW)
+        cmd = app.step(gobs([(1, 1.0, math.pi)], goals=[(6.0, 1.0)]))
+        assert app.mode == MODE_FREE and app.target_active
+        if heading == "own":                           # the seed's Delta theta_tgt = phi_it
+            assert app.u == pytest.approx((pull * math.cos(1.0), pull * math.sin(1.0)))
+        else:                                          # from the centroid (0.5 m behind)
+            want = math.atan2(6.0 * math.sin(1.0), 6.0 * math.cos(1.0) + 0.5)
+            assert math.atan2(app.u[1], app.u[0]) == pytest.approx(want)
+            assert math.hypot(*app.u) == pytest.approx(pull)
+        assert cmd.omega_rad_s > 0 and cmd.v_mps > 0   # turns left, toward the beacon
+        right = make(0, 2, target=True, target_heading=heading).step(gobs([(1, 1.0, math.pi)],
+                                                                         goals=[(6.0, -1.0)]))
+        assert right.omega_rad_s < 0
+    # Table 2: an obstacle beam inside R switches the target off (only the obstacle acts).
+    prox = [0.5] * 8
+    prox[4] = 0.2                                      # behind, inside R, outside collision
+    app = make(0, 2, target=True)
+    app.step(gobs([(1, 1.0, math.pi)], goals=[(6.0, 1.0)], prox=prox))
+    ref = make(0, 2)
+    ref.step(obs([(1, 1.0, math.pi)], prox=prox))
+    assert app.mode == MODE_OBSTACLE and not app.target_active and app.u == ref.u
+    prox[4] = 0.05                                     # collision: off as well
+    app = make(0, 2, target=True)
+    app.step(gobs([(1, 1.0, math.pi)], goals=[(6.0, 1.0)], prox=prox))
+    assert app.mode == MODE_COLLISION and not app.target_active
+    prox[4] = 0.45                                     # beyond R: on again
+    app = make(0, 2, target=True)
+    app.step(gobs([(1, 1.0, math.pi)], goals=[(6.0, 1.0)], prox=prox))
+    assert app.mode == MODE_FREE and app.target_active
+
+
+def test_target_ramp_front_stop_goal_zero_and_seed_options():
+    p = RfPolygon.DEFAULTS
+    k_t, r0 = p["target_k"], p["target_stop_m"]
+    # "front": the pull follows the NEAREST robot's range to the target (here the neighbour,
+    # 0.5 m closer than this robot), ramping from 0 at r_0.
+    app = make(0, 2, target=True, target_heading="own")
+    app.step(gobs([(1, 1.0, 0.0)], goals=[(1.8, 0.0)]))   # neighbour 0.8 m from the target
+    assert app.u_target == pytest.approx((k_t * (0.8 - r0), 0.0))
+    app = make(0, 2, target=True, target_heading="own")
+    app.step(gobs([(1, 1.0, 0.0)], goals=[(1.5, 0.0)]))   # neighbour 0.5 m < r_0: stop
+    assert not app.target_active and app.u == pytest.approx((0.0, 0.0))
+    # "own": this robot's range, r_0 = circumradius + margin (n = 2: d / 2 + margin).
+    own = make(0, 2, target=True, target_ref="own", target_heading="own")
+    own.step(gobs([(1, 1.0, 0.0)], goals=[(1.5, 0.0)]))
+    r0_own = 0.5 * D + p["target_standoff_margin_m"]
+    assert own.u_target == pytest.approx((k_t * (1.5 - r0_own), 0.0))
+    # Goal 0 only: the first beacon is used; a malformed first beacon means no target.
+    app = make(0, 2, target=True, target_heading="own")
+    app.step(gobs([(1, 1.0, math.pi)], goals=[(6.0, -0.5), (3.0, 0.5)]))
+    assert math.atan2(app.u[1], app.u[0]) == pytest.approx(-0.5)
+    for bad in ([(float("nan"), 0.5), (3.0, 0.5)], [(-1.0, 0.0)], [(3.0, float("inf"))]):
+        app = make(0, 2, target=True)
+        app.step(gobs([(1, 1.0, math.pi)], goals=bad))
+        assert not app.target_active
+    app = make(0, 2, target=True)
+    app.step(gobs([(1, 1.0, math.pi)], goals=[]))
+    assert not app.target_active
+    # Seed eq. 61 (angle_sum): the heading error is 0.5 phi_it; eq. 60 (energy law): the speed
+    # gets 0.5 move E_t, E_t = k_t rho^2.
+    cmd = make(0, 2, target=True, target_heading="own", heading_mode="angle_sum", **NO_SLEW).step(
+        gobs([(1, 1.0, math.pi)], goals=[(6.0, 1.0)]))
+    assert cmd.omega_rad_s == pytest.approx(p["turn_gain_per_s"] * 0.5)
+    cmd = make(0, 2, target=True, target_heading="own", speed_law="energy", **NO_SLEW).step(
+        gobs([(1, 1.0, math.pi)], goals=[(6.0, 0.0)]))
+    rho = p["target_ramp_m"]
+    assert cmd.v_mps == pytest.approx(p["energy_speed_gain"] * 0.5 * k_t * rho * rho)
+    with pytest.raises(ValueError):
+        make(0, 2, target_ref="middle")
+    with pytest.raises(ValueError):
+        make(0, 2, target=1)
+
+
+# Measured with tests/rf_harness.py, 8 robots, random 4 m x 4 m starts (centroid ~ (2, 2)),
+# beacon at (10, 2), target on from t = 0, defaults, 60 s, seeds 0..19, with hostsim's motors:
+# octagon formed (E_D and shape error < 0.05) by 17.2 s at the latest; shape error from 2 s after
+# forming to the end at most 0.041 (median 0.000); centroid 4.71 m or more closer to the beacon
+# at 30 s; it stops with the nearest robot 0.60 m from the beacon (never closer), centroid
+# 1.67..1.91 m from it, final shape error 0.000; closest pair 0.395 m; no kicks.
+@pytest.mark.parametrize("seed,motors", [(0, True), (1, True), (2, True), (3, False)])
+def test_octagon_forms_and_translates_to_the_beacon(seed, motors):
+    goal = (10.0, 2.0)
+    r = H.run(8, seed, {"target": True}, t_max_s=50.0, stop_e_d=None, motors=motors, goals=[goal])
+    ok = np.flatnonzero((r.shape < 0.05) & (r.e_d < 0.05))
+    assert len(ok) and r.t_s[ok[0]] < 25.0                       # it forms first...
+    moving = r.shape[ok[0] + 20:]                                # ...and keeps its shape moving
+    assert moving.max() < 0.08, moving.max()
+    k30 = int(round(30.0 / H.DT_S)) - 1
+    assert r.goal_dist[0] - r.goal_dist[k30] > 4.0               # translated toward the beacon
+    assert r.goal_nearest_m.min() > 0.5                          # nobody runs over the beacon
+    assert 1.3 < r.goal_dist[-1] < 2.3 and r.goal_nearest_m[-1] < 0.8   # settled in front of it
+    assert r.true_polygon and r.min_pair_overall_m > 2 * GEO.body_radius_m

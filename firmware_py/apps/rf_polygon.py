@@ -4,7 +4,8 @@ The robot forms the regular n-gon of seed 000 (``firmware_py.formation``) from r
 bearing phi_ij to its neighbours (in its own frame: 0 ahead, +pi/2 left) with their ids, a
 proximity ring and a small radio broadcast. All vectors are in the robot's own frame,
 e_ij = (cos phi_ij, sin phi_ij); the robot itself is the origin. Tags: [SEED] from the seed
-text (ALGORITHMS.md "Seed 000"), [OURS] our choice, with the reason.
+text (ALGORITHMS.md "Seed 000"), [OURS] our choice, with the reason, [INF] inferred where the
+seed's text is lost.
 
 1. Edge tension [SEED eqs. 25-29, 56] over the formation graph (i±1 "adjacent", length d;
    i±2 "diagonal", length 2 d cos(pi/n)):
@@ -77,12 +78,12 @@ text (ALGORITHMS.md "Seed 000"), [OURS] our choice, with the reason.
    proximity_robot_tol_m) is that robot, not an obstacle: robots are handled by 1.-3. and 5.,
    and would otherwise switch their neighbours' diagonals off at every close pass.
 
-   Input switching [SEED Table 2] (this app has no target input: the seed's move = 0):
+   Input switching [SEED Table 2] (target: 9.; off unless target = True, the seed's move = 1):
 
-       mode        adjacent  diagonal  links, vote  obstacle
-       free           on        on         on          off
-       obstacle       on        off        on          on     (an obstacle beam < R)
-       collision      off       off        off         on     (an obstacle beam < obstacle_collision_m)
+       mode        adjacent  diagonal  links, vote  obstacle  target
+       free           on        on         on          off      on
+       obstacle       on        off        on          on       off   (an obstacle beam < R)
+       collision      off       off        off         on       off   (a beam < obstacle_collision_m)
 
    (Links and vote follow the adjacent column [OURS]: they only sort robots among themselves.)
 
@@ -151,6 +152,43 @@ text (ALGORITHMS.md "Seed 000"), [OURS] our choice, with the reason.
    robot spinning on the noise of a vanishing u; u = 0 gives v = omega = 0.
    v_max = v_max_frac * geometry.max_speed_mps; then the governor and the slew limit of 5.
    (the runtime also saturates the wheels).
+
+9. Target input [SEED eqs. 59-61, Table 2; E_t INF; the rest OURS], off by default
+   (target = False: the seed's move = 0, every other behaviour bit-identical). The target is
+   goal beacon 0: the first entry of obs.goals, (r_it, phi_it) in the robot's frame (hostsim
+   lists the beacons in range by beacon index); none, or a malformed first entry, means no
+   target this tick (a later beacon is not used instead). Only range and bearing: no positions.
+   The seed (eq. 59) turns toward the target, Delta theta_tgt = phi_it, adds 0.5 move
+   Delta theta_tgt to the heading (eq. 61) and 0.5 move E_t to the speed (eq. 60); its E_t
+   (v_target in its code) is lost. [INF] E_t is the quadratic energy of the distance to go,
+   saturated so a far target does not swamp the formation (the seed caps the sum at s_max):
+
+       rho = clip(r_ref - r_0, 0, target_ramp_m),     E_t = k_t rho^2
+       u_tgt = 0.5 move 2 k_t rho e_t = k_t rho e_t   (only in mode "free", Table 2)
+
+   added to the robot terms before the keep-right of 5. ("vector"; "angle_sum" adds the seed's
+   0.5 phi_t to the angle sum instead); the energy law adds 0.5 E_t to E_active. Choices:
+   * e_t, target_heading [OURS default "centroid"]: the unit vector from the centroid of this
+     robot and the robots it sees to the target (same direction for everybody who sees the
+     whole swarm); "own" is the seed's e(phi_it). With "own" every robot aims at the same
+     point, so the pulls converge and squeeze the polygon along its soft modes (measured in
+     tests/rf_harness.py with motors, beacon ~8 m away, shape error from 2 s after forming:
+     "own" 10 starts median 0.057, up to 0.15; "centroid" 20 starts median 0.000, at most
+     0.041). The centroid falls back to phi_it when it is (nearly) on the target.
+   * r_ref, target_ref [OURS default "front"]: the smallest range to the target of this robot
+     and the robots it sees, r_0 = target_stop_m (0.6 m, centre to target): every robot gets
+     the same pull and the formation stops, in shape, with its nearest robot r_0 from the
+     target instead of running over it. "own" is the seed's per-robot r_it with r_0 =
+     circumradius(n, d) + target_standoff_margin_m: the formation ends around the target,
+     which it crosses on the way in (measured: a robot within 0.05 m of the beacon, final
+     centroid 0.5 m from it, shape error up to 0.16 while moving, 10 starts).
+   * Speed: the gradient law uses target_speed_gain_per_s (0.75) instead of speed_gain_per_s
+     while the target term is on: a diff drive corrects sideways errors of a moving polygon by
+     steering, a loop whose natural frequency grows with sqrt(g) and which limit-cycles with
+     g = 1.5 and hostsim's 50 ms motor lag (measured: shape error up to 0.12 while moving,
+     robots spinning at omega_max; 0.75 with k_t = 0.3 gives at most 0.041). Cruise speed
+     target_speed_gain * k_t * target_ramp_m = 0.225 m/s (half of v_max). The stall kick,
+     the d_a adaptation and the radio energy do not include E_t.
 """
 from __future__ import annotations
 
@@ -170,7 +208,8 @@ _TINY = 1e-12
 
 _KIND_NONE, _KIND_ADJ, _KIND_DIAG, _KIND_SELF = 0, 1, 2, 3
 MODE_FREE, MODE_OBSTACLE, MODE_COLLISION = "free", "obstacle", "collision"
-_CHOICES = {"heading_mode": ("vector", "angle_sum"), "speed_law": ("gradient", "energy")}
+_CHOICES = {"heading_mode": ("vector", "angle_sum"), "speed_law": ("gradient", "energy"),
+            "target_ref": ("front", "own"), "target_heading": ("own", "centroid")}
 
 
 def _wrap(a: float) -> float:
@@ -243,6 +282,20 @@ class RfPolygon(App):
         "kick_s": 2.0,                  # s, duration of a kick
         "kick_omega_frac": 0.5,         # 1, kick turn rate uniform in +-this * omega_max_rad_s
         "radio_timeout_s": 1.0,         # s, received energies and votes older than this expire
+        # --- target input (9., seed eqs. 59-61, Table 2) -------------------------------------
+        "target": False,                # [SEED] move: steer toward goal beacon 0 (obs.goals[0])
+        "target_k": 0.3,                # 1/m^2, k_t of E_t = k_t rho^2 [INF form, OURS value]
+        "target_ramp_m": 1.0,           # m, rho = clip(r_ref - r_0, 0, this): constant pull
+                                        # k_t * this beyond r_0 + this [OURS]
+        "target_speed_gain_per_s": 0.75,  # 1/s, g of the gradient law while the target is on
+                                        # [OURS: 1.5 limit-cycles when moving, with motor lag]
+        "target_heading": "centroid",   # pull direction: "centroid" = from the centroid of this
+                                        # robot and those it sees [OURS] | "own" = phi_it [SEED]
+        "target_ref": "front",          # r_ref: "front" = the smallest range to the target of
+                                        # this robot and those it sees [OURS] | "own" = r_it [SEED]
+        "target_stop_m": 0.6,           # m, r_0 of "front": the nearest robot centre stops this
+                                        # far from the target [OURS]
+        "target_standoff_margin_m": 0.3,  # m, r_0 of "own" = circumradius(n, d) + this [OURS]
     }
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
@@ -289,6 +342,18 @@ class RfPolygon(App):
         self._ignore_robots = bool(p["proximity_ignore_robots"])
         self._rob_reach = self._body + float(p["proximity_robot_tol_m"])
         self._timeout = float(p["radio_timeout_s"])
+        # 9. target input (off by default: the seed's move = 0).
+        self._target = bool(p["target"])
+        self._k_t = float(p["target_k"])
+        self._g_t = float(p["target_speed_gain_per_s"])
+        self._t_ramp = max(float(p["target_ramp_m"]), 0.0)
+        self._t_front = p["target_ref"] == "front"
+        self._t_centroid = p["target_heading"] == "centroid"
+        if self._t_front:
+            self._t_r0 = float(p["target_stop_m"])
+        else:
+            circ = d / (2.0 * math.sin(math.pi / n)) if n >= 2 else 0.0
+            self._t_r0 = circ + float(p["target_standoff_margin_m"])
 
         # Per-id formation tables: edge kind and desired distance.
         self._kind = [_KIND_NONE] * n
@@ -372,6 +437,8 @@ class RfPolygon(App):
         self.e_local = 0.0
         self.e_total = 0.0
         self.majority = 0
+        self.target_active = False                     # the target input was on this tick (9.)
+        self.u_target = (0.0, 0.0)                     # its vector (0.5 move grad E_t), own frame
 
     # ------------------------------------------------------------------------------------
     def step(self, obs: Observation) -> Command:
@@ -474,6 +541,45 @@ class RfPolygon(App):
             rx = ry = 0.0
             e_act = e_obs
 
+        # --- target input (9.): on only when no obstacle is detected (Table 2) ----------------
+        tgt_x = tgt_y = 0.0
+        tgt_phi = 0.0
+        tgt_on = False
+        if self._target and mode == MODE_FREE:
+            goal = self._goal0(obs)
+            if goal is not None:
+                r_ref = goal[0]
+                tgt_phi = goal[1]
+                if self._t_front or self._t_centroid:
+                    gx = r_ref * math.cos(tgt_phi)     # the target in this robot's frame
+                    gy = r_ref * math.sin(tgt_phi)
+                    if self._t_front:                  # the nearest robot's range to the target
+                        for q in range(valid):
+                            rq = math.hypot(nb_x[q] - gx, nb_y[q] - gy)
+                            if rq < r_ref:
+                                r_ref = rq
+                    if self._t_centroid and valid:     # bearing of the target from the centroid
+                        cx = cy = 0.0
+                        for q in range(valid):
+                            cx += nb_x[q]
+                            cy += nb_y[q]
+                        cx /= valid + 1
+                        cy /= valid + 1
+                        if math.hypot(gx - cx, gy - cy) > _TINY:
+                            tgt_phi = math.atan2(gy - cy, gx - cx)
+                rho = r_ref - self._t_r0
+                if rho > 0.0:
+                    if rho > self._t_ramp:
+                        rho = self._t_ramp
+                    pull = self._k_t * rho             # 0.5 move |grad E_t| = 0.5 * 2 k_t rho
+                    tgt_x = pull * math.cos(tgt_phi)
+                    tgt_y = pull * math.sin(tgt_phi)
+                    e_act += 0.5 * self._k_t * rho * rho   # 0.5 move E_t (seed eq. 60)
+                    tgt_on = True
+                    if not self._angle_sum:            # one vector with the robot terms
+                        rx += tgt_x
+                        ry += tgt_y
+
         # --- chirality vote (3.) ---------------------------------------------------------------
         sigma = 0
         if self._chir:
@@ -501,6 +607,9 @@ class RfPolygon(App):
         ry += saf_y
         ux = rx + obs_x
         uy = ry + obs_y
+        if tgt_on and self._angle_sum:
+            ux += tgt_x
+            uy += tgt_y
 
         # --- energies, the seed's d_a adaptation (2.), stall kick (7.) -------------------------
         e_local = e_adj + e_diag + e_tmp
@@ -520,7 +629,8 @@ class RfPolygon(App):
         elif norm > _TINY:
             if self._angle_sum:
                 dth = _wrap((math.atan2(ry, rx) if (rx or ry) else 0.0)
-                            + (math.atan2(obs_y, obs_x) if (obs_x or obs_y) else 0.0))
+                            + (math.atan2(obs_y, obs_x) if (obs_x or obs_y) else 0.0)
+                            + (0.5 * tgt_phi if tgt_on else 0.0))   # seed eq. 61
             else:
                 dth = math.atan2(uy, ux)
             if self._reverse:
@@ -540,7 +650,7 @@ class RfPolygon(App):
                 if self._energy_law:
                     speed = min(self._g_e * e_act, self._v_max) * align
                 else:
-                    speed = min(self._g * norm * align, self._v_max)
+                    speed = min((self._g_t if tgt_on else self._g) * norm * align, self._v_max)
                 v = self._dir * speed
         if v != 0.0 and n_gv:
             v = self._govern(v, n_gv, dt)
@@ -560,6 +670,8 @@ class RfPolygon(App):
 
         self.mode = mode
         self.u = (ux, uy)
+        self.target_active = tgt_on
+        self.u_target = (tgt_x, tgt_y)
         self.e_local = e_local
         self.e_total = e_tot
         self.sigma = sigma
@@ -632,6 +744,22 @@ class RfPolygon(App):
             self._gv_gap[n_gv] = rho - self._clear
             n_gv += 1
         return ox, oy, e_obs, rho_min, n_gv
+
+    @staticmethod
+    def _goal0(obs: Observation) -> tuple[float, float] | None:
+        """Goal beacon 0, the first entry of obs.goals, as (range m, bearing rad); None when
+        there is none or it is malformed (a later beacon is not used instead)."""
+        goals = obs.goals
+        if not goals:
+            return None
+        try:
+            r = float(goals[0][0])
+            a = float(goals[0][1])
+        except (TypeError, ValueError, IndexError):
+            return None
+        if not (r >= 0.0 and math.isfinite(r) and math.isfinite(a)):
+            return None
+        return r, a
 
     def _keep_right_of(self, ux: float, uy: float, count: int) -> tuple[float, float]:
         """Jam resolution of 5.: inside safety_m, turn the approach part of u sideways."""
