@@ -198,6 +198,21 @@ def test_target_term_translates():
     assert app.u == pytest.approx((0.15, 0.0), abs=1e-6)      # capped at target_speed_mps
 
 
+def test_target_from_goal_beacon_is_placed_with_the_own_pose_and_remembered():
+    app = make(target=True, **BARE)
+    pts = F.polygon_positions(3, 1.0)
+    o = obs(pose=(*pts[0], math.pi / 2), others=[(1, *pts[1], 0.0), (2, *pts[2], 0.0)])
+    o.goals = [(10.0, -math.pi / 2)]               # 10 m to the robot's right: world +x
+    app.step(o)
+    assert app._target == pytest.approx((pts[0][0] + 10.0, pts[0][1]), abs=1e-9)
+    assert app.u == pytest.approx((0.15, 0.0), abs=1e-6)
+    o.goals = []                                   # out of sight: the world target is kept
+    app.step(o)
+    assert app.u == pytest.approx((0.15, 0.0), abs=1e-6)
+    with pytest.raises(ValueError, match="not both"):
+        make(target=True, target_xy=[1.0, 2.0])
+
+
 # --------------------------------------------------------------------------- dynamics
 @pytest.mark.parametrize("seed", range(8))
 def test_octagon_from_random_starts(seed):

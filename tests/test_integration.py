@@ -303,3 +303,35 @@ def test_lft_leader_gives_way_to_a_person_crossing(run):
     assert gap.min() > 0.05
     v = np.hypot(*np.diff(poses[:, 0, :2], axis=0).T) / np.diff(t)
     assert v[(t[1:] > 2.5) & (t[1:] < 5.0)].min() < 0.3 < v[(t[1:] > 7.0)].min()   # slowed, then on
+
+
+def test_seed000_formations_travel_to_a_target_between_posts(run):
+    """S0-C: both of seed 000's algorithms take the target from goal beacon 0 and carry the
+    octagon down a corridor of posts slightly narrower than itself; AP, which knows the
+    positions, deforms less (the seed: "AP holds formation better")."""
+    peak = {}
+    for app in ("ap-polygon", "rf-polygon"):
+        out = run("ap-vs-rf", f'app.name="{app}"', duration_s=60.0)
+        m, poses = out.metrics, out.result.poses
+        assert m["completed"] and m["collisions"] == 0 and m["deadline_misses"] == 0
+        assert poses[-1, :, 0].mean() - poses[0, :, 0].mean() > 4.5      # toward the target at x = 12
+        assert m["formation_error_mean"] < 0.05
+        energy = np.loadtxt(out.out_dir / "energy.csv", delimiter=",", skiprows=1)
+        assert energy.shape == (len(out.result.t), 2)
+        peak[app] = energy[:, 1].max()
+    assert peak["ap-polygon"] < 0.5 * peak["rf-polygon"] < 0.5, peak
+
+
+def test_seed000_among_randomly_moving_posts_is_reproducible(run):
+    """S0-D: posts on the way move up and down at random (seeded per obstacle); the formation
+    still advances, and the same seed gives the same trajectory and the same post paths."""
+    a = run("ap-vs-rf-moving", duration_s=30.0)
+    b = run("ap-vs-rf-moving", duration_s=30.0)
+    assert a.metrics["completed"] and a.metrics["collisions_robot_robot"] == 0
+    assert a.metrics["trajectory_sha256"] == b.metrics["trajectory_sha256"]
+    ta = (a.out_dir / "obstacles.csv").read_text()
+    assert ta == (b.out_dir / "obstacles.csv").read_text()
+    track = np.loadtxt(a.out_dir / "obstacles.csv", delimiter=",", skiprows=1).reshape(-1, 8, 4)
+    assert (np.ptp(track[:, :, 3], axis=0) > 0.5).all() and not track[:, :, 2].any()   # vertical only
+    poses = a.result.poses
+    assert poses[-1, :, 0].mean() - poses[0, :, 0].mean() > 2.0

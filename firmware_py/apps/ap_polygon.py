@@ -28,7 +28,11 @@ the others' from their radio broadcasts, so radio delay and loss act on the law 
    target_speed_mps, with x_ref the known robot closest to the target [SEED code's "minimum",
    ALGORITHMS.md's reading] or the centroid of the known positions (target_ref). Every robot
    that knows the same positions adds the same vector, so the formation translates rigidly.
-   Off when target_xy is empty (the default).
+   Off when target_xy is empty (the default). With target = true [OURS] the target is goal
+   beacon 0 instead (the first of obs.goals, the same beacon rf-polygon's target uses): its
+   world position is the robot's own pose plus the beacon's range and bearing, refreshed each
+   tick the beacon is seen and remembered while it is not (so both algorithms of seed 000
+   can be compared on one scenario with params = {target = true}).
 
 4. False-formation avoidance [SEED eq. 38, Table 1 + OURS], as rf-polygon (same parameters,
    same defaults; its docstring 2.-3. gives the reasons), on world positions:
@@ -151,6 +155,7 @@ class ApPolygon(App):
         "target_gain_per_s": 0.5,       # 1/s, kappa_t
         "target_speed_mps": 0.15,       # m/s, cap of |u_t|
         "target_ref": "closest",        # x_ref: "closest" [SEED code] | "centroid"
+        "target": False,                # the target is goal beacon 0, placed with the own pose
         # --- false-formation avoidance (4., as rf-polygon) --------------------------------
         "avoidance": True,              # False: no temporary links, no chirality
         "avoid_k": 1.0,                 # 1/m^2, k_a
@@ -198,6 +203,9 @@ class ApPolygon(App):
         if len(tgt) not in (0, 2):
             raise ValueError("ap-polygon: target_xy must be [] or [x_m, y_m]")
         self._target = (float(tgt[0]), float(tgt[1])) if tgt else None
+        self._beacon = bool(p["target"])
+        if self._beacon and tgt:
+            raise ValueError("ap-polygon: give target_xy or target = true, not both")
         self._k_t = float(p["target_gain_per_s"])
         self._v_t = float(p["target_speed_mps"])
         self._ref_closest = p["target_ref"] == "closest"
@@ -364,6 +372,8 @@ class ApPolygon(App):
         # --- sum, target (3.), cap, off-axis tracking (6.) ----------------------------------
         bx = self._g * (c * ux + s * uy + sx + ox)          # body frame, m/s
         by = self._g * (-s * ux + c * uy + sy + oy)
+        if self._beacon:
+            self._sight_beacon(obs, x, y, c, s)
         if self._target is not None:
             tx, ty = self._target_term(n)
             bx += c * tx + s * ty
@@ -492,6 +502,19 @@ class ApPolygon(App):
             oy += f * bs[b]
             drive.constrain(bc[b], rho - drive.clearance)
         return ox, oy
+
+    def _sight_beacon(self, obs: Observation, x: float, y: float, c: float, s: float) -> None:
+        """target = true: goal beacon 0 in the world frame, kept while it is out of sight."""
+        goals = getattr(obs, "goals", None)
+        if not goals:
+            return
+        try:
+            r, b = float(goals[0][0]), float(goals[0][1])
+        except (TypeError, ValueError, IndexError):
+            return
+        if r >= 0.0 and math.isfinite(r) and math.isfinite(b):
+            cb, sb = math.cos(b), math.sin(b)
+            self._target = (x + r * (c * cb - s * sb), y + r * (s * cb + c * sb))
 
     def _target_term(self, n: int) -> tuple[float, float]:
         """u_t of 3., world frame, m/s."""
