@@ -255,6 +255,13 @@ def test_lft_passes_a_narrow_passage_over_the_real_stack(run):
     assert m["formation_error_mean"] > 0.1                                       # ... by changing shape
     assert 0.0 < m["obstacle_density_mean"] < 1.0          # the followers' eta, published as telemetry
     assert (out.out_dir / "telemetry.csv").read_text().startswith("t_s,robot,eta")
+    # the series behind the figures, one row per tick
+    cols = (out.out_dir / "series.csv").read_text().splitlines()[0].split(",")
+    assert cols == ["t_s", "formation_error", "energy_m2", "orientation_error", "obstacle_density"]
+    ser = np.genfromtxt(out.out_dir / "series.csv", delimiter=",", skip_header=1)
+    assert ser[:, 0].tolist() == out.result.t.tolist()
+    assert np.mean(ser[:, 3]) == pytest.approx(m["orientation_error_mean"])
+    assert np.nanmean(ser[:, 4]) == pytest.approx(m["obstacle_density_mean"], rel=1e-9)
 
 
 def test_observer_followers_track_the_leader_over_the_real_stack(run):

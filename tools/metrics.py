@@ -208,9 +208,15 @@ def tension_energy(positions: np.ndarray, edges, desired: np.ndarray, k: float =
     return float(k * np.sum((r - desired) ** 2))
 
 
-def orientation_error_mean(poses: np.ndarray, leader: int) -> float:
-    """Seed 001's E_O, time-averaged: mean over followers of |theta_i - theta_L| / pi."""
+def orientation_error_series(poses: np.ndarray, leader: int) -> np.ndarray:
+    """Seed 001's E_O at each time (T,): mean over followers of |theta_i - theta_L| / pi."""
     th = poses[:, :, 2]
     d = np.angle(np.exp(1j * (th - th[:, [leader]])))
     followers = [i for i in range(th.shape[1]) if i != leader]
-    return float(np.mean(np.abs(d[:, followers])) / np.pi)
+    return np.mean(np.abs(d[:, followers]), axis=1) / np.pi
+
+
+def orientation_error_mean(poses: np.ndarray, leader: int) -> float:
+    """Seed 001's E_O, time-averaged."""
+    return float(np.mean(orientation_error_series(poses, leader)))
+

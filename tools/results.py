@@ -65,23 +65,40 @@ def _clean(x):
     return x
 
 
-def telemetry_metrics(t: np.ndarray, poses: np.ndarray, tel: np.ndarray, names: tuple[str, ...]) -> dict:
+def telemetry_metrics(t: np.ndarray, poses: np.ndarray, tel: np.ndarray,
+                      names: tuple[str, ...]) -> tuple[dict, dict[str, np.ndarray]]:
     """Figures from what the apps published: the followers' estimate of the leader's position
-    (observer-lf) against the truth over the last 5 s, and the obstacle density eta (lft's E_A)."""
-    out = {}
+    (observer-lf) against the truth over the last 5 s, and the obstacle density eta (lft's E_A);
+    and their series over time (means over the followers)."""
+    out, series = {}, {}
     col = {n: k for k, n in enumerate(names)}
     if len(t) and {"leader_x_est", "leader_y_est"} <= set(col):
         est = tel[:, 1:, [col["leader_x_est"], col["leader_y_est"]]]          # followers
         err = np.hypot(*(est - poses[:, :1, :2]).transpose(2, 0, 1))          # (T, N-1)
         last = t >= t[-1] - 5.0
         out["estimation_error_final"] = float(np.nanmean(err[last])) if np.isfinite(err[last]).any() else None
+        series[EST_SERIES] = _row_nanmean(err)
     if len(t) and "eta" in col:
         eta = tel[:, 1:, col["eta"]]
         out["obstacle_density_mean"] = float(np.nanmean(eta)) if np.isfinite(eta).any() else None
-    return out
+        series[E_A_SERIES] = _row_nanmean(eta)
+    return out, series
+
+
+def _row_nanmean(a: np.ndarray) -> np.ndarray:
+    """Mean of each row over its finite values; NaN where a row has none (no warning)."""
+    ok = np.isfinite(a)
+    n = ok.sum(axis=1)
+    return np.where(n > 0, np.where(ok, a, 0.0).sum(axis=1) / np.maximum(n, 1), np.nan)
 
 
 E_D_SERIES, GROUPS_SERIES = "formation error E_D", "groups (links < 1.5 d_u)"
+E_O_SERIES, E_A_SERIES = "orientation error E_O", "obstacle density E_A"
+EST_SERIES, ENERGY_SERIES = "estimation error [m]", "energy"
+# series.csv's column for each series (plot labels stay readable; columns stay machine-friendly)
+SERIES_COLUMNS = {E_D_SERIES: "formation_error", ENERGY_SERIES: "energy_m2", GROUPS_SERIES: "groups",
+                  E_O_SERIES: "orientation_error", E_A_SERIES: "obstacle_density",
+                  EST_SERIES: "estimation_error_m"}
 
 
 def compute_metrics(sc: Scenario, sim, result, failed,
@@ -124,7 +141,9 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         metrics.update(lm)
         series[GROUPS_SERIES] = ls["groups"]
     if telemetry and "telemetry" in result.extra:
-        metrics.update(telemetry_metrics(t, poses, result.extra["telemetry"], telemetry))
+        tm, ts = telemetry_metrics(t, poses, result.extra["telemetry"], telemetry)
+        metrics.update(tm)
+        series.update(ts)
     if "can" in result.extra:
         metrics["can"] = result.extra["can"]
     form = formation_of(sc)
@@ -134,10 +153,11 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         fm, series[E_D_SERIES] = mt.formation_metrics(t, pts, edges, desired, shape, edge_m)
         metrics.update({k: fm[k] for k in ("formation_error_mean", "formation_error_final",
                                            "convergence_time_s", "shape_error_final")})
-        series["energy"] = np.array([mt.tension_energy(p, edges, desired) for p in pts])
-        metrics["energy_final"] = float(series["energy"][-1])
+        series[ENERGY_SERIES] = np.array([mt.tension_energy(p, edges, desired) for p in pts])
+        metrics["energy_final"] = float(series[ENERGY_SERIES][-1])
     if sc.formation.leader >= 0 and len(t):
-        metrics["orientation_error_mean"] = mt.orientation_error_mean(poses, sc.formation.leader)
+        series[E_O_SERIES] = mt.orientation_error_series(poses, sc.formation.leader)
+        metrics["orientation_error_mean"] = float(np.mean(series[E_O_SERIES]))
     return _clean(metrics), series
 
 
@@ -179,13 +199,15 @@ def write_results(out_dir: Path, sc: Scenario, result, metrics: dict, series: di
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     form = formation_of(sc)
     edges = form[0] if form is not None else ()
-    if "energy" in series:
-        np.savetxt(out_dir / "energy.csv", np.column_stack([result.t, series["energy"]]), delimiter=",",
+    if ENERGY_SERIES in series:
+        np.savetxt(out_dir / "energy.csv", np.column_stack([result.t, series[ENERGY_SERIES]]), delimiter=",",
                    header="t_s,energy_m2", comments="")
+    if series:
+        write_series(out_dir, result.t, series)
     offsets = obstacle_tracks(sim.world, result.t) if sim is not None else None
     if offsets is not None:
         write_obstacles(out_dir, result.t, offsets, sim.world.moving)
-    plotted = {k: series[k] for k in (E_D_SERIES, GROUPS_SERIES) if k in series}
+    plotted = {k: series[k] for k in (E_D_SERIES, E_O_SERIES, E_A_SERIES, GROUPS_SERIES) if k in series}
     if len(result.t):
         from .plots import plot_run
         obstacles = [ob.to_dict() if hasattr(ob, "to_dict") else ob for ob in sc.world.obstacles]
@@ -196,7 +218,18 @@ def write_results(out_dir: Path, sc: Scenario, result, metrics: dict, series: di
                  edges=edges, series=plotted, title=f"{sc.name}: {sc.run.robots} robots, {sc.app.name}",
                  threshold=0.05 if E_D_SERIES in plotted else None, obstacle_offsets=offsets,
                  goals=goal_tracks(sim, result.t) if sim is not None else (),
-                 secondary={"tension energy [m²]": series["energy"]} if "energy" in series else None)
+                 secondary={"tension energy [m²]": series[ENERGY_SERIES]} if ENERGY_SERIES in series
+                 else {EST_SERIES: series[EST_SERIES]} if EST_SERIES in series else None)
+
+
+def write_series(out_dir: Path, t: np.ndarray, series: dict[str, np.ndarray]) -> None:
+    """series.csv: t_s and every metric series of the run, one row per control tick."""
+    names = [k for k in SERIES_COLUMNS if k in series]
+    with open(out_dir / "series.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s", *(SERIES_COLUMNS[k] for k in names)])
+        for k in range(len(t)):
+            w.writerow([repr(float(t[k])), *(repr(float(series[n][k])) for n in names)])
 
 
 def lattice_links(final: np.ndarray, d_u: float) -> list[tuple[int, int]]:
