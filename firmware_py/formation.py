@@ -112,3 +112,56 @@ def polygon_positions(n: int, d: float) -> list[tuple[float, float]]:
     r = d / (2.0 * math.sin(math.pi / n))
     return [(r * math.cos(2.0 * math.pi * i / n), r * math.sin(2.0 * math.pi * i / n))
             for i in range(n)]
+
+
+class ActivationDistance:
+    """Seed 000's false-formation avoidance (eq. 38, Table 1 in seconds), shared by rf-polygon
+    and ap-polygon (their docstrings give each choice): unconnected pairs closer than
+
+        d_a = max(a / b, d_floor)
+
+    repel. While a temporary link is active and the total energy E_tot did not decrease by at
+    least avoid_min_decay_per_s * E_tot * dt since the last tick, b grows by beta * dt and c
+    by dt; when c exceeds c_max, b and c reset and a grows by a_step (back to a_0 past a_max).
+    d_floor = d_diag + avoid_floor_frac * (d_3 - d_diag) when avoid_floor (0 otherwise).
+    """
+
+    __slots__ = ("a0", "a_step", "a_max", "beta", "c_max", "min_decay", "floor",
+                 "a", "b", "c", "d_a", "resets", "e_prev")
+
+    def __init__(self, p: dict, n: int, d: float):
+        self.a0 = float(p["avoid_a0_nd"]) * n * d
+        self.a_step = float(p["avoid_a_step_edges"]) * d
+        self.a_max = float(p["avoid_a_max_nd"]) * n * d
+        self.beta = float(p["avoid_beta_per_s"])
+        self.c_max = float(p["avoid_c_max_s"])
+        self.min_decay = float(p["avoid_min_decay_per_s"])
+        d3 = shortest_unconnected_length(n, d)
+        self.floor = 0.0
+        if p["avoid_floor"] and d3 is not None:
+            dd = diagonal_length(n, d)
+            self.floor = dd + float(p["avoid_floor_frac"]) * (d3 - dd)
+        self.a = self.a0
+        self.b = 1.0
+        self.c = 0.0
+        self.d_a = max(self.a / self.b, self.floor)
+        self.resets = 0                                # c > c_max resets so far
+        self.e_prev = -1.0                             # E_tot of the previous tick (< 0: none)
+
+    def update(self, e_tot: float, inside: bool, dt: float, adapt: bool = True) -> None:
+        """One tick: adapt d_a (when ``adapt``: temporary links are in use) and remember E_tot."""
+        if adapt:
+            prev = self.e_prev
+            if prev >= 0.0 and inside and e_tot - prev >= -self.min_decay * prev * dt:
+                self.b += self.beta * dt
+                self.c += dt
+                if self.c > self.c_max:
+                    self.b = 1.0
+                    self.c = 0.0
+                    self.a += self.a_step
+                    if self.a > self.a_max:
+                        self.a = self.a0
+                    self.resets += 1
+            da = self.a / self.b
+            self.d_a = da if da > self.floor else self.floor
+        self.e_prev = e_tot

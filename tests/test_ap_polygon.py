@@ -162,13 +162,13 @@ def test_temporary_link_repels_an_unconnected_robot():
     base.step(obs(pose=(*pts[0], 0.0), others=others + [(4, pts[0][0] - 1.0, pts[0][1], 0.0)]))
     app = make(0, n, chirality=False, **RAW)
     app.step(obs(pose=(*pts[0], 0.0), others=others + [(4, pts[0][0] - 1.0, pts[0][1], 0.0)]))
-    assert app.d_a == pytest.approx(0.35 * n)                # a_0 = 0.35 n d
+    assert app.avoid.d_a == pytest.approx(0.35 * n)          # a_0 = 0.35 n d
     # Links to every unconnected robot (3, 4, 5) closer than d_a: sum 2 k_a (r - d_a) e_0j.
     x0 = np.array(pts[0])
     want = np.zeros(2)
     for q in (np.array(pts[3]), np.array(pts[5]), x0 - [1.0, 0.0]):
         r = np.hypot(*(q - x0))
-        want += 2 * (r - app.d_a) * (q - x0) / r
+        want += 2 * (r - app.avoid.d_a) * (q - x0) / r
     pull = np.array(app.u) - np.array(base.u)
     np.testing.assert_allclose(pull, want, atol=1e-5)
     assert pull[0] > 0.0                                      # away from robot 4 (at -x)

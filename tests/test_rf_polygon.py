@@ -415,7 +415,7 @@ def test_temporary_link_repels_and_d_a_adapts_down_to_the_floor():
     view = [(j, 1.5 if j == 4 else r, b) for j, r, b in view]   # ...but robot 4 only 1.5 m away
     app = make(0, n)
     a0 = RfPolygon.DEFAULTS["avoid_a0_nd"] * n * D
-    assert app.d_a == pytest.approx(a0)
+    assert app.avoid.d_a == pytest.approx(a0)
     app.step(obs(view))
     b4 = next(b for j, r, b in view if j == 4)
     assert app.u[0] * math.cos(b4) + app.u[1] * math.sin(b4) < 0          # pushed away from 4
@@ -425,14 +425,14 @@ def test_temporary_link_repels_and_d_a_adapts_down_to_the_floor():
     seen = []
     for t in range(1, 200):                             # stagnant energy: b grows, d_a shrinks
         app.step(obs(view, t_s=0.1 * t, tick=t))
-        seen.append(app.d_a)
+        seen.append(app.avoid.d_a)
     assert all(x >= y - 1e-12 for x, y in zip(seen, seen[1:100]))        # monotone at first
     assert min(seen) == pytest.approx(floor)                             # never below the floor
-    assert app.resets >= 1 and app.a > a0                                # c_max: reset, a grows
+    assert app.avoid.resets >= 1 and app.avoid.a > a0                    # c_max: reset, a grows
     free = make(0, n, avoid_floor=False)
     for t in range(60):
         free.step(obs(view, t_s=0.1 * t, tick=t))
-    assert free.d_a < floor
+    assert free.avoid.d_a < floor
 
 
 def test_no_adaptation_when_energy_decreases():
@@ -441,13 +441,13 @@ def test_no_adaptation_when_energy_decreases():
     for t in range(30):   # robot 4 inside d_a, but the (received) total energy keeps falling
         view = [(j, 1.5 if j == 4 else r, b) for j, r, b in polygon_view(n, 0)]
         app.step(obs(view, t_s=0.1 * t, tick=t, radio=[(1, struct.pack("<f", 100.0 * 0.8 ** t))]))
-    assert app.b == 1.0 and app.c == 0.0
+    assert app.avoid.b == 1.0 and app.avoid.c == 0.0
 
 
 def test_true_octagon_has_no_unconnected_pair_inside_the_floor():
     n = 8
     app = make(0, n)
-    app.d_a = app._floor                                # d_a as low as it may go
+    app.avoid.d_a = app.avoid.floor                    # d_a as low as it may go
     app.step(obs(polygon_view(n, 0)))
     assert app.u == (0.0, 0.0) or max(abs(x) for x in app.u) < 1e-12
 
@@ -576,7 +576,7 @@ def test_true_polygon_start_stays():
     # The seed's large initial d_a (0.35 n d = 2.8 m > d_3 = 2.41 m) repels the i±3 pairs
     # until the adaptation has shrunk it: a short transient (measured peak 0.088 at 0.2 s).
     assert r.shape.max() < 0.15 and r.shape[30:].max() < 0.05 and r.final_shape < 0.01
-    assert all(a.d_a < F.shortest_unconnected_length(n, D) for a in r.apps)
+    assert all(a.avoid.d_a < F.shortest_unconnected_length(n, D) for a in r.apps)
 
 
 @pytest.mark.parametrize("params", [{"speed_law": "energy"}, {"heading_mode": "angle_sum"}])

@@ -229,23 +229,7 @@ class ApPolygon(App):
         avoidance = bool(p["avoidance"])
         self._links = avoidance and n >= 6
         self._k_a = float(p["avoid_k"])
-        self._a0 = float(p["avoid_a0_nd"]) * n * d
-        self._a_step = float(p["avoid_a_step_edges"]) * d
-        self._a_max = float(p["avoid_a_max_nd"]) * n * d
-        self._beta = float(p["avoid_beta_per_s"])
-        self._c_max = float(p["avoid_c_max_s"])
-        self._min_decay = float(p["avoid_min_decay_per_s"])
-        d3 = formation.shortest_unconnected_length(n, d)
-        self._floor = 0.0
-        if p["avoid_floor"] and d3 is not None:
-            dd = formation.diagonal_length(n, d)
-            self._floor = dd + float(p["avoid_floor_frac"]) * (d3 - dd)
-        self.a = self._a0
-        self.b = 1.0
-        self.c = 0.0
-        self.d_a = max(self.a / self.b, self._floor)
-        self.resets = 0
-        self._e_prev = -1.0
+        self.avoid = formation.ActivationDistance(p, n, d)   # d_a and its adaptation (rf-polygon's)
         self._chir = avoidance and bool(p["chirality"]) and n >= 4
         self._k_c = float(p["chirality_k"])
         self._chir_min = float(p["chirality_min_frac"]) * math.sin(_TWO_PI / n) if n >= 4 else 0.0
@@ -318,7 +302,7 @@ class ApPolygon(App):
         # --- consensus (1.) and temporary links (4.), world frame ---------------------------
         ux = uy = e_loc = 0.0
         inside = False
-        d_a = self.d_a
+        d_a = self.avoid.d_a
         for j in range(n):
             if j == me or not known[j]:
                 continue
@@ -388,9 +372,7 @@ class ApPolygon(App):
 
         # --- energies and the d_a adaptation (4.) -------------------------------------------
         e_tot = self._total_energy(t_s, e_loc)
-        if self._links:
-            self._adapt(e_tot, inside, dt)
-        self._e_prev = e_tot
+        self.avoid.update(e_tot, inside, dt, adapt=self._links)
         self.e_local = e_loc
         self.e_total = e_tot
         self.u = (c * bx - s * by, s * bx + c * by)
@@ -558,19 +540,3 @@ class ApPolygon(App):
             if j != self.robot_id and self._rx_t[j] >= cutoff:
                 total += self._rx_e[j]
         return 0.5 * total
-
-    def _adapt(self, e_tot: float, inside: bool, dt: float) -> None:
-        """The seed's Table 1, in seconds (4.; rf-polygon's _adapt)."""
-        prev = self._e_prev
-        if prev >= 0.0 and inside and e_tot - prev >= -self._min_decay * prev * dt:
-            self.b += self._beta * dt
-            self.c += dt
-            if self.c > self._c_max:
-                self.b = 1.0
-                self.c = 0.0
-                self.a += self._a_step
-                if self.a > self._a_max:
-                    self.a = self._a0
-                self.resets += 1
-        da = self.a / self.b
-        self.d_a = da if da > self._floor else self._floor

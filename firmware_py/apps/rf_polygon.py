@@ -374,23 +374,7 @@ class RfPolygon(App):
         avoidance = bool(p["avoidance"])
         self._links = avoidance and n >= 6
         self._k_a = float(p["avoid_k"])
-        self._a0 = float(p["avoid_a0_nd"]) * n * d
-        self._a_step = float(p["avoid_a_step_edges"]) * d
-        self._a_max = float(p["avoid_a_max_nd"]) * n * d
-        self._beta = float(p["avoid_beta_per_s"])
-        self._c_max = float(p["avoid_c_max_s"])
-        self._min_decay = float(p["avoid_min_decay_per_s"])
-        d3 = formation.shortest_unconnected_length(n, d)
-        self._floor = 0.0
-        if p["avoid_floor"] and d3 is not None:
-            dd = formation.diagonal_length(n, d)
-            self._floor = dd + float(p["avoid_floor_frac"]) * (d3 - dd)
-        self.a = self._a0
-        self.b = 1.0
-        self.c = 0.0
-        self.d_a = max(self.a / self.b, self._floor)
-        self.resets = 0                                # c > c_max resets so far
-        self._e_prev = -1.0                            # E_tot of the previous tick (< 0: none)
+        self.avoid = formation.ActivationDistance(p, n, d)   # d_a and its adaptation
 
         # 3. chirality vote.
         self._chir = avoidance and bool(p["chirality"]) and n >= 4
@@ -459,7 +443,7 @@ class RfPolygon(App):
         n = self.n_robots
         k = self._k
         k_a = self._k_a
-        d_a = self.d_a
+        d_a = self.avoid.d_a
         links = self._links
         safety = self._safety
         k_s2 = 2.0 * self._k_s
@@ -614,9 +598,7 @@ class RfPolygon(App):
         # --- energies, the seed's d_a adaptation (2.), stall kick (7.) -------------------------
         e_local = e_adj + e_diag + e_tmp
         e_tot = self._total_energy(t_s, e_local)
-        if links:
-            self._adapt(e_tot, inside, dt)
-        self._e_prev = e_tot
+        self.avoid.update(e_tot, inside, dt, adapt=links)
         if self._kick_on and self._stalled(t_s, e_tot, mode):
             self._start_kick(t_s)
 
@@ -880,22 +862,6 @@ class RfPolygon(App):
                 if not first:
                     first = sj
         return 1 if total > 0 else (-1 if total < 0 else first)
-
-    def _adapt(self, e_tot: float, inside: bool, dt: float) -> None:
-        """The seed's Table 1, in seconds (2.)."""
-        prev = self._e_prev
-        if prev >= 0.0 and inside and e_tot - prev >= -self._min_decay * prev * dt:
-            self.b += self._beta * dt
-            self.c += dt
-            if self.c > self._c_max:
-                self.b = 1.0
-                self.c = 0.0
-                self.a += self._a_step
-                if self.a > self._a_max:
-                    self.a = self._a0
-                self.resets += 1
-        da = self.a / self.b
-        self.d_a = da if da > self._floor else self._floor
 
     def _stalled(self, t_s: float, e_tot: float, mode: str) -> bool:
         """True when a kick should start (7.)."""
