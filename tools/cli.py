@@ -149,8 +149,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "sweep":
             return sweep_mod.run(args)
         if args.command == "list":
-            for name in builtin_scenarios():
-                print(name)
+            names = builtin_scenarios()
+            width = max(map(len, names))
+            for name in names:
+                sc = load_scenario(name)
+                print(f"{name:<{width}}  {sc.run.robots:>3} robots  {sc.app.name:<12}  {sc.description}")
             return EXIT_OK
         from .bench import main as bench_main
         return bench_main(args.robots, args.ticks)
