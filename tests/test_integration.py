@@ -342,3 +342,14 @@ def test_seed000_among_randomly_moving_posts_is_reproducible(run):
     assert (np.ptp(track[:, :, 3], axis=0) > 0.5).all() and not track[:, :, 2].any()   # vertical only
     poses = a.result.poses
     assert poses[-1, :, 0].mean() - poses[0, :, 0].mean() > 2.0
+
+
+def test_shoal_list_names_every_builtin_with_its_description(capsys):
+    from tools.cli import main
+    from tools.scenario import builtin_scenarios, load_scenario
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split()[0] for ln in lines] == builtin_scenarios()
+    for ln in lines:
+        sc = load_scenario(ln.split()[0])
+        assert ln.endswith(sc.description) and f"{sc.run.robots} robots" in ln and sc.app.name in ln

@@ -381,12 +381,3 @@ def test_every_builtin_scenario_loads(monkeypatch):
     for name in names:
         assert load_scenario(name).name == name
 
-
-def test_shoal_list_names_every_builtin_with_its_description(capsys):
-    from tools.cli import main
-    assert main(["list"]) == 0
-    lines = capsys.readouterr().out.splitlines()
-    assert [ln.split()[0] for ln in lines] == builtin_scenarios()
-    for ln in lines:
-        sc = load_scenario(ln.split()[0])
-        assert ln.endswith(sc.description) and f"{sc.run.robots} robots" in ln and sc.app.name in ln
