@@ -228,11 +228,13 @@ def test_fish_school_runs_anonymous_over_the_real_stack(run):
     assert x1 - x0 > 2.0                                  # the school moved toward the goal at x = 12 m
 
 
-@pytest.mark.parametrize("name,within_s", [("flores-four", 40.0), ("ap-polygon", 40.0)])
-def test_pose_based_formations_over_the_real_stack(run, name, within_s):
-    """seed 002 (own pose + neighbours' poses over the radio) and seed 000's AP algorithm."""
+@pytest.mark.parametrize("name,within_s,closest_m", [("flores-four", 40.0, 0.42), ("ap-polygon", 40.0, 0.37)])
+def test_pose_based_formations_over_the_real_stack(run, name, within_s, closest_m):
+    """seed 002 (own pose + neighbours' poses over the radio) and seed 000's AP algorithm; bodies
+    touch at 0.36 m, flores' avoidance keeps its robots' centres farther apart."""
     m = run(name, duration_s=within_s).metrics
     assert m["completed"] and m["deadline_misses"] == 0 and m["collisions"] == 0
+    assert m["min_pair_distance_m"] > closest_m
     assert m["formation_error_final"] < 0.05 and m["shape_error_final"] < 0.05, m
     assert m["radio_broadcasts"] > 0 and m["links"]["radio"]["delivered"] > 0
 
