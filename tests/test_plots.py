@@ -47,6 +47,27 @@ def test_plot_with_everything(tmp_path):
     assert is_png(out)
 
 
+def png_size(path) -> tuple[int, int]:
+    data = path.read_bytes()
+    return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+
+
+def test_plot_moving_obstacles_goals_energy_and_lattice_snapshot(tmp_path):
+    t, poses = small_run(n=7)
+    offsets = np.zeros((len(t), 2, 2))
+    offsets[:, 1, 1] = np.linspace(0.0, 2.0, len(t))            # obstacle 1 walks up 2 m
+    goals = [np.array([2.5, 2.5]), np.column_stack([t, -t])]     # a fixed and a moving beacon
+    common = dict(obstacles=[{"type": "circle", "center": [2.0, 0.0], "radius": 0.3},
+                             {"type": "circle", "center": [0.0, -2.5], "radius": 0.2}],
+                  obstacle_offsets=offsets, goals=goals, series={"lattice quality": np.linspace(0, 1, len(t))},
+                  secondary={"groups": np.ones(len(t))})
+    flat = plot_run(tmp_path / "a.png", t, poses, **common)
+    wide = plot_run(tmp_path / "b.png", t, poses, lattice_d_u=0.6, **common)
+    assert is_png(flat) and is_png(wide)
+    (wf, hf), (ww, hw) = png_size(flat), png_size(wide)
+    assert hf == hw and ww / hw == pytest.approx(18.0 / 5.5, rel=0.02) and wf / hf == pytest.approx(12.0 / 5.5, rel=0.02)
+
+
 def test_plot_rejects_series_of_wrong_length(tmp_path):
     t, poses = small_run()
     with pytest.raises(ValueError, match="series 'bad'"):

@@ -190,9 +190,11 @@ def goal_reached_time(t: np.ndarray, poses: np.ndarray, goal_xy: np.ndarray, rad
 
 
 def lattice_metrics(t: np.ndarray, poses: np.ndarray, d_u: float, goals_xy: list[np.ndarray] = ()) -> tuple[dict, dict]:
-    """Seed 004's figures: lattice quality and groups at the end (and groups over time), time
+    """Seed 004's figures: lattice quality and groups at the end (and both over time), time
     the centroid reached each goal (``goals_xy``: per goal, (T, 2) positions)."""
-    series = {"groups": groups_series(poses, 1.5 * d_u)}
+    quality = [lattice_quality(p, d_u) for p in poses]
+    series = {"groups": groups_series(poses, 1.5 * d_u),
+              "lattice": np.array([np.nan if q is None else q for q in quality])}
     m = {"lattice_quality_final": lattice_quality(poses[-1], d_u),
          "groups_final": int(series["groups"][-1]), "groups_max": int(series["groups"].max())}
     reached = [goal_reached_time(t, poses, g) for g in goals_xy]

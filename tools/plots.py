@@ -22,7 +22,8 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
              series: Mapping[str, np.ndarray] | None = None, title: str = "",
              threshold: float | None = CONVERGED_E_D, body_radius_m: float = 0.18,
              obstacle_offsets: np.ndarray | None = None, goals: Sequence[np.ndarray] = (),
-             secondary: Mapping[str, np.ndarray] | None = None, dpi: int = 110) -> Path:
+             secondary: Mapping[str, np.ndarray] | None = None, lattice_d_u: float | None = None,
+             dpi: int = 110) -> Path:
     """Write a PNG: left, the trajectories; right, the series over time. Returns the path.
 
     t (T,) s; poses (T, N, 3) [x m, y m, theta rad]; obstacles as scenario dicts
@@ -33,18 +34,26 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
     obstacle_offsets (T, K, 2) m: moving obstacles' displacement over time (their path is drawn
     dotted, their start outline dashed, the obstacle itself where it is at the end); goals: one
     (T, 2) or (2,) position track per goal beacon, drawn as a star (and its path if it moves).
+    lattice_d_u (m): add a third panel, the lattice at the end, zoomed on the robots, with the
+    links shorter than 1.3 d_u (green within 10 % of d_u, orange otherwise: lattice_quality).
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     t = np.asarray(t, dtype=np.float64)
     poses = np.asarray(poses, dtype=np.float64)
-    fig = Figure(figsize=(12.0, 5.5))
+    snapshot = lattice_d_u is not None and poses.ndim == 3 and len(poses) > 0
+    fig = Figure(figsize=(18.0 if snapshot else 12.0, 5.5))
     FigureCanvasAgg(fig)
-    left, right = fig.subplots(1, 2, gridspec_kw={"width_ratios": [1.0, 1.1]})
+    axes = fig.subplots(1, 3 if snapshot else 2,
+                        gridspec_kw={"width_ratios": [1.0, 1.0, 1.1] if snapshot else [1.0, 1.1]})
+    left, right = axes[0], axes[-1]
     _draw_world(left, obstacles, arena, obstacle_offsets)
     _draw_goals(left, goals)
     _draw_trajectories(left, poses, edges, body_radius_m)
+    if snapshot:
+        _draw_lattice(axes[1], t, poses, float(lattice_d_u), body_radius_m, obstacles, arena,
+                      obstacle_offsets, goals)
     _draw_series(right, t, series or {}, threshold, secondary or {})
     if title:
         fig.suptitle(title)
@@ -121,6 +130,32 @@ def _draw_trajectories(ax, poses: np.ndarray, edges: Sequence[tuple[int, int]],
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title("trajectories (x start, circle final pose)")
+    ax.grid(True, lw=0.3)
+
+
+def _draw_lattice(ax, t, poses, d_u, body_radius_m, obstacles, arena, offsets, goals) -> None:
+    """The robots at the end and their lattice links, zoomed on the swarm."""
+    from matplotlib.patches import Circle
+
+    xy = poses[-1, :, :2]
+    _draw_world(ax, obstacles, arena, offsets)
+    _draw_goals(ax, [np.asarray(g, dtype=float).reshape(-1, 2)[-1:] for g in goals])
+    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    good = bad = 0
+    for i, j in zip(*np.nonzero(np.triu(d < 1.3 * d_u, 1))):
+        ok = abs(d[i, j] - d_u) <= 0.1 * d_u
+        good, bad = good + ok, bad + (not ok)
+        ax.plot(xy[[i, j], 0], xy[[i, j], 1], color="tab:green" if ok else "tab:orange", lw=1.2, zorder=2)
+    for x, y in xy:
+        ax.add_patch(Circle((x, y), body_radius_m, fc="0.9", ec="0.2", lw=0.8, zorder=3))
+    pad = 1.0 + body_radius_m
+    ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
+    ax.set_ylim(xy[:, 1].min() - pad, xy[:, 1].max() + pad)
+    ax.set_aspect("equal", adjustable="datalim")
+    q = f"{good / (good + bad):.2f}" if good + bad else "n/a"
+    ax.set_title(f"lattice at t = {t[-1]:.1f} s: quality {q} (green: within 10 % of d_u = {d_u:g} m)",
+                 fontsize=9)
+    ax.set_xlabel("x [m]")
     ax.grid(True, lw=0.3)
 
 

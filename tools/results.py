@@ -95,10 +95,11 @@ def _row_nanmean(a: np.ndarray) -> np.ndarray:
 E_D_SERIES, GROUPS_SERIES = "formation error E_D", "groups (links < 1.5 d_u)"
 E_O_SERIES, E_A_SERIES = "orientation error E_O", "obstacle density E_A"
 EST_SERIES, ENERGY_SERIES = "estimation error [m]", "energy"
+LATTICE_SERIES = "lattice quality"
 # series.csv's column for each series (plot labels stay readable; columns stay machine-friendly)
 SERIES_COLUMNS = {E_D_SERIES: "formation_error", ENERGY_SERIES: "energy_m2", GROUPS_SERIES: "groups",
                   E_O_SERIES: "orientation_error", E_A_SERIES: "obstacle_density",
-                  EST_SERIES: "estimation_error_m"}
+                  EST_SERIES: "estimation_error_m", LATTICE_SERIES: "lattice_quality"}
 
 
 def compute_metrics(sc: Scenario, sim, result, failed,
@@ -140,6 +141,7 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         lm, ls = mt.lattice_metrics(t, poses, sc.formation.edge_m, goal_tracks(sim, t))
         metrics.update(lm)
         series[GROUPS_SERIES] = ls["groups"]
+        series[LATTICE_SERIES] = ls["lattice"]
     if telemetry and "telemetry" in result.extra:
         tm, ts = telemetry_metrics(t, poses, result.extra["telemetry"], telemetry)
         metrics.update(tm)
@@ -207,19 +209,26 @@ def write_results(out_dir: Path, sc: Scenario, result, metrics: dict, series: di
     offsets = obstacle_tracks(sim.world, result.t) if sim is not None else None
     if offsets is not None:
         write_obstacles(out_dir, result.t, offsets, sim.world.moving)
-    plotted = {k: series[k] for k in (E_D_SERIES, E_O_SERIES, E_A_SERIES, GROUPS_SERIES) if k in series}
+    plotted = {k: series[k] for k in (E_D_SERIES, E_O_SERIES, E_A_SERIES, LATTICE_SERIES) if k in series}
     if len(result.t):
         from .plots import plot_run
         obstacles = [ob.to_dict() if hasattr(ob, "to_dict") else ob for ob in sc.world.obstacles]
         arena = None if sc.world.arena in (None, "none") else sc.world.arena
-        if sc.formation.shape == "lattice":     # the lattice snapshot: links near d_u at the end
-            edges = lattice_links(result.poses[-1], sc.formation.edge_m)
+        lattice = sc.formation.edge_m if sc.formation.shape == "lattice" else None
         plot_run(out_dir / "plot.png", result.t, result.poses, obstacles=obstacles, arena=arena,
                  edges=edges, series=plotted, title=f"{sc.name}: {sc.run.robots} robots, {sc.app.name}",
                  threshold=0.05 if E_D_SERIES in plotted else None, obstacle_offsets=offsets,
                  goals=goal_tracks(sim, result.t) if sim is not None else (),
-                 secondary={"tension energy [m²]": series[ENERGY_SERIES]} if ENERGY_SERIES in series
-                 else {EST_SERIES: series[EST_SERIES]} if EST_SERIES in series else None)
+                 secondary=_secondary(series), lattice_d_u=lattice)
+
+
+def _secondary(series: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+    """The series drawn on plot.png's right-hand axis (another unit than the 0..1 errors)."""
+    for key, label in ((ENERGY_SERIES, "tension energy [m²]"), (EST_SERIES, EST_SERIES),
+                       (GROUPS_SERIES, GROUPS_SERIES)):
+        if key in series:
+            return {label: series[key]}
+    return None
 
 
 def write_series(out_dir: Path, t: np.ndarray, series: dict[str, np.ndarray]) -> None:
@@ -230,14 +239,6 @@ def write_series(out_dir: Path, t: np.ndarray, series: dict[str, np.ndarray]) ->
         w.writerow(["t_s", *(SERIES_COLUMNS[k] for k in names)])
         for k in range(len(t)):
             w.writerow([repr(float(t[k])), *(repr(float(series[n][k])) for n in names)])
-
-
-def lattice_links(final: np.ndarray, d_u: float) -> list[tuple[int, int]]:
-    """Pairs closer than 1.3 d_u (the lattice_quality pairs) at one instant."""
-    xy = np.asarray(final)[:, :2]
-    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
-    i, j = np.nonzero(np.triu(d < 1.3 * d_u, 1))
-    return list(zip(i.tolist(), j.tolist()))
 
 
 def obstacle_tracks(world, t: np.ndarray) -> np.ndarray | None:
