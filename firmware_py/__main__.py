@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
+import os
 import random
 import signal
 import sys
@@ -18,14 +19,19 @@ from .runtime import Runtime
 PR_SET_PDEATHSIG = 1
 
 
-def die_with_parent() -> None:
+def die_with_parent(parent_pid: int = 0) -> None:
     """Linux: have the kernel send SIGTERM to this process when its parent (the launcher) dies,
-    even by SIGKILL, so a killed launcher never leaves robots behind."""
+    even by SIGKILL, so a killed launcher never leaves robots behind. The request only covers
+    a parent alive when it is made: if ``parent_pid`` (the launcher's pid) is given and is no
+    longer our parent, the launcher died while we were starting, and we exit now."""
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         pass
+    if parent_pid and os.getppid() != parent_pid:
+        print(f"robot: launcher {parent_pid} died before this robot started; exiting", file=sys.stderr)
+        raise SystemExit(1)
 
 
 def robot_seed(run_seed: int, robot_id: int) -> int:
@@ -53,7 +59,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--geometry", default="{}", help="robot geometry as JSON (Geometry fields)")
     p.add_argument("--proximity-beams", type=int, default=8)
     p.add_argument("--proximity-range", type=float, default=0.5)
-    p.add_argument("--die-with-parent", action="store_true", help="exit when the launcher dies")
+    p.add_argument("--die-with-parent", nargs="?", type=int, const=0, default=None, metavar="PID",
+                   help="exit when the launcher (process PID, if given) dies")
     return p.parse_args(argv)
 
 
@@ -76,8 +83,8 @@ def open_link(args: argparse.Namespace):
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    if args.die_with_parent:
-        die_with_parent()
+    if args.die_with_parent is not None:
+        die_with_parent(args.die_with_parent)
     geometry = Geometry(**json.loads(args.geometry))
     app_cls = get_app(args.app)
     app = app_cls(args.robot_id, args.n_robots, json.loads(args.params), geometry,

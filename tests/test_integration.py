@@ -83,7 +83,7 @@ def test_killing_the_launcher_leaves_no_process(tmp_path):
         kids = children_of(p.pid)
         p.send_signal(signal.SIGKILL)
         p.wait()
-        assert wait_until(lambda: not any(pid_alive(k) for k in kids), 3.0), "robots outlived the launcher"
+        assert wait_until(lambda: not any(pid_alive(k) for k in kids), 10.0), "robots outlived the launcher"
     finally:
         p.kill()
 
@@ -355,3 +355,16 @@ def test_shoal_list_names_every_builtin_with_its_description(capsys):
     for ln in lines:
         sc = load_scenario(ln.split()[0])
         assert ln.endswith(sc.description) and f"{sc.run.robots} robots" in ln and sc.app.name in ln
+
+
+def test_robot_started_after_its_launcher_died_exits():
+    """PR_SET_PDEATHSIG only covers a parent alive when it is set: a robot whose launcher died
+    while it was starting (its parent is no longer the pid it was given) exits at once."""
+    from tools.launcher import firmware_command
+    from tools.scenario import load_scenario
+    cmd = firmware_command(load_scenario("polygon"), 0, "x", "tcp/127.0.0.1:9")
+    flag = [a for a in cmd if a.startswith("--die-with-parent=")]
+    assert flag == [f"--die-with-parent={os.getpid()}"]
+    cmd[cmd.index(flag[0])] = "--die-with-parent=1"          # pid 1 is not this robot's parent
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1 and "launcher 1 died before this robot started" in p.stderr

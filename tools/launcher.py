@@ -132,7 +132,7 @@ def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *,
            "--proximity-beams", str(sc.sensors.proximity.beams),
            "--proximity-range", repr(sc.sensors.proximity.range_m)]
     if managed:
-        cmd.append("--die-with-parent")
+        cmd.append(f"--die-with-parent={os.getpid()}")
     return cmd
 
 
