@@ -8,9 +8,15 @@ world:
   * a proximity ring of ``beams`` beams (beam k at 2 pi k / K CCW from the heading) reading the
     distance from its rim to the first wall or robot body, ``prox_range_m`` when nothing is hit;
   * goal beacons within ``beacon_range_m`` as (range_m, bearing_rad), in ``obs.goals``.
-Its (v, omega) becomes wheel speeds saturated keeping the curvature, integrated exactly (arcs)
-in SUBSTEPS sub-steps; after each sub-step overlapping robots are pushed apart and out of the
-walls (a few relaxation sweeps) and contact onsets are counted (a sustained contact counts once).
+Its (v, omega) becomes wheel set-points saturated keeping the curvature (as the firmware
+runtime does). By default these go to hostsim's own wheel-motor model (``hostsim.motors``: a
+50 ms first-order lag, 25 rad/s^2 acceleration limit, 12.5 rad/s top speed, from
+``hostsim.spec.RobotSpec``), stepped at PHYSICS_DT_S like hostsim at physics_hz = 100; the
+robot observes its wheel speeds as encoder-count differences over the last tick
+(``obs.wheel_vel_rad_s``, as the firmware's wheel driver computes them). ``ideal_motors=True``
+restores the old model (the command is achieved at once). Wheel speeds are integrated exactly
+(arcs); after each sub-step overlapping robots are pushed apart and out of the walls (a few
+relaxation sweeps) and contact onsets are counted (a sustained contact counts once).
 Walls are axis-aligned rectangles (``Rect``); the arena is four thin rectangles.
 
 Metrics (d = d_u):
@@ -30,9 +36,13 @@ import numpy as np
 
 from firmware_py.app import Geometry, Neighbour, Observation
 from firmware_py.apps.fish_school import FishSchool
+from hostsim.kinematics import integrate_diff_drive
+from hostsim.motors import AXIS_CLOSED_LOOP, WheelMotors
+from hostsim.spec import RobotSpec
 
 DT_S = 0.1
-SUBSTEPS = 4
+PHYSICS_DT_S = 0.01         # hostsim's default physics_hz = 100
+IDEAL_SUBSTEPS = 4          # sub-steps per tick with ideal_motors
 RELAX_SWEEPS = 4
 BODY_M = 0.18
 
@@ -211,10 +221,12 @@ def run(poses: np.ndarray, params: dict | None = None, walls: Sequence[Rect] = (
         beacon_range_m: float = 50.0, beams: int = 16, prox_range_m: float = 2.0,
         shuffle_seed: int | None = None, seed: int = 0, d_u: float | None = None,
         stop: Callable[[float, np.ndarray], bool] | None = None,
-        geometry: Geometry | None = None) -> RunResult:
+        geometry: Geometry | None = None, ideal_motors: bool = False,
+        spec: RobotSpec | None = None) -> RunResult:
     """Simulate fish-school robots from ``poses`` (n, 3). goals: fixed (x, y) or t -> (x, y).
 
     Robot i's app gets ``random.Random(seed * 1000 + i)``. ``stop(t, xy)`` ends the run early.
+    ``spec`` (default RobotSpec()) sets the motor model unless ``ideal_motors``.
     """
     geo = geometry or Geometry()
     params = dict(params or {})
@@ -232,6 +244,13 @@ def run(poses: np.ndarray, params: dict | None = None, walls: Sequence[Rect] = (
     body = geo.body_radius_m
     beam_ang = 2.0 * np.pi * np.arange(beams) / beams
     ticks = int(round(t_max_s / DT_S))
+    spec = spec or RobotSpec()
+    motors = WheelMotors(n, spec)
+    motors.axis_state[:] = AXIS_CLOSED_LOOP
+    cpr = spec.encoder_cpr
+    prev_counts = motors.encoder_counts()
+    wheel_vel = np.zeros((n, 2))                                    # from encoder counts
+    t_phys = 0.0
     contacts_prev: set = set()
     n_rr = n_rw = 0
     ts, lat, grp, gd, mins, modes, xys = [], [], [], [], [], [], []
@@ -263,6 +282,8 @@ def run(poses: np.ndarray, params: dict | None = None, walls: Sequence[Rect] = (
                 if rg <= beacon_range_m:
                     gl.append((rg, float(wrap(np.arctan2(dg[1], dg[0]) - pose[i, 2]))))
             obs = FishObservation(tick=tick, t_s=t_s, dt_s=DT_S, neighbours=nbs,
+                                  wheel_vel_rad_s=(float(wheel_vel[i, 0]),
+                                                   float(wheel_vel[i, 1])),
                                   proximity_m=[float(x) for x in prox[i]],
                                   proximity_max_m=prox_range_m, goals=gl)
             cmd = apps[i].step(obs)
@@ -272,21 +293,36 @@ def run(poses: np.ndarray, params: dict | None = None, walls: Sequence[Rect] = (
         wr = (v + 0.5 * axle * w) / r_w
         scale = np.maximum(1.0, np.maximum(np.abs(wl), np.abs(wr)) / w_max)
         wl, wr = wl / scale, wr / scale
-        vb = 0.5 * r_w * (wl + wr)
-        wb = r_w * (wr - wl) / axle
-        h = DT_S / SUBSTEPS
-        for _ in range(SUBSTEPS):
-            dth = wb * h
-            chord = vb * h * np.sinc(dth / (2.0 * np.pi))
-            mid = pose[:, 2] + 0.5 * dth
-            pose[:, 0] += chord * np.cos(mid)
-            pose[:, 1] += chord * np.sin(mid)
-            pose[:, 2] = wrap(pose[:, 2] + dth)
+        if ideal_motors:
+            vb = 0.5 * r_w * (wl + wr)
+            wb = r_w * (wr - wl) / axle
+            substeps = IDEAL_SUBSTEPS
+        else:
+            motors.setpoint_rad_s[:, 0] = wl
+            motors.setpoint_rad_s[:, 1] = wr
+            motors.last_cmd_s[:] = t_phys
+            substeps = int(round(DT_S / PHYSICS_DT_S))
+        h = DT_S / substeps
+        for _ in range(substeps):
+            if ideal_motors:
+                dth = wb * h
+                chord = vb * h * np.sinc(dth / (2.0 * np.pi))
+                mid = pose[:, 2] + 0.5 * dth
+                pose[:, 0] += chord * np.cos(mid)
+                pose[:, 1] += chord * np.sin(mid)
+                pose[:, 2] = wrap(pose[:, 2] + dth)
+            else:
+                t_phys += h
+                motors.step(h, t_phys)
+                pose[:] = integrate_diff_drive(pose, motors.velocity_rad_s, r_w, axle, h)
             contacts = _resolve(pose, body, sa, sb, seg_owner)
             new = contacts - contacts_prev
             n_rr += sum(1 for c in new if c[0] == "r")
             n_rw += sum(1 for c in new if c[0] == "w")
             contacts_prev = contacts
+        counts = motors.encoder_counts()
+        wheel_vel = (counts - prev_counts) * (2.0 * np.pi / cpr) / DT_S
+        prev_counts = counts
         xy = pose[:, :2]
         ts.append(t_s + DT_S)
         lat.append(lattice_quality(xy, du))
@@ -397,19 +433,21 @@ def _experiments(seeds: Sequence[int]) -> None:
         print(f"  {'unification' if not params else 'no unification'}: first one group at "
               f"{fmt(merged)} s  groups end {r.groups[-1]}  final lattice {r.lattice[-1]:.2f}  "
               f"collisions {r.collisions}")
-    print("S4-D passage: one 1 m passageway at y = 1 m (goal line y = 0), 150 s")
-    for s in seeds:
-        out = []
-        for params in ({}, {"partition": False}):
-            walls = arena(-3, -5, 16, 6) + wall_with_gaps(6.0, -5, 6, [(1.0, 1.0)])
-            r = run(random_start(15, s, (0, -1.5, 3, 1.5), 0.5), params, walls=walls,
-                    goals=[(12.0, 0.0)], t_max_s=150.0,
-                    stop=lambda t, xy: bool((xy[:, 0] > 6.4).all()))
-            first = r.first_time(lambda xy: bool((xy[:, 0] > 6.4).any()))
-            kicks = sum(ap.kicks for ap in r.apps)
-            out.append(f"first {fmt(first)} all {fmt(through(r))} s (kicks {kicks}, "
-                       f"collisions {r.collisions})")
-        print(f"  seed {s}: partition {out[0]};  no partition {out[1]}")
+    for gap_y in (-2.0, 2.0):
+        print(f"S4-D passage: one 1 m passageway at y = {gap_y:+.0f} m (goal line y = 0), "
+              f"64 beams / 3 m, 200 s; whole school through = first time every x > 6.4 m")
+        for s in seeds:
+            out = []
+            for params in ({}, {"partition": False}):
+                walls = arena(-3, -5, 16, 6) + wall_with_gaps(6.0, -5, 6, [(gap_y, 1.0)])
+                r = run(random_start(15, s, (0, -1.5, 3, 1.5), 0.5), params, walls=walls,
+                        goals=[(12.0, 0.0)], t_max_s=200.0, beams=64, prox_range_m=3.0,
+                        stop=lambda t, xy: bool((xy[:, 0] > 6.4).all()))
+                first = r.first_time(lambda xy: bool((xy[:, 0] > 6.4).any()))
+                kicks = sum(ap.kicks for ap in r.apps)
+                out.append(f"first {fmt(first)} all {fmt(through(r))} s (kicks {kicks}, "
+                           f"collisions {r.collisions})")
+            print(f"  seed {s}: partition {out[0]};  no partition {out[1]}")
     print("Tracking: a goal moving at 0.1 m/s along +x (12 robots, 80 s)")
     for s in seeds:
         r = run(random_start(12, s, (0, -1.5, 3, 1.5), 0.5), {}, walls=arena(-4, -8, 30, 8),

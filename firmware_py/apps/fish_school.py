@@ -24,6 +24,12 @@ empty: no goal in sight). Tracking [SEED eq. 2]: goal k has a favourite vector o
 1 / d_k^2; the maximum (the nearest goal) gives G. With several goals each robot picks its own,
 so a school may divide. With no goal in sight G is undefined: the maintenance s1 is the
 nearest robot, UA spans the whole circle and the constraint test looks ahead (0 rad).
+[OURS] goal_from_centroid: G is the bearing of the tracked goal seen from the centroid of the
+robot and the robots it senses within SB (all in its own frame, from its own readings), and the
+goal counts as reached (G undefined, as with no goal in sight) when that centroid is within
+goal_arrival_m of it. The seed's school stops with its front robot on the goal; with this rule
+the front keeps going past the goal until the local centroids reach it, so the goal ends inside
+the school (the centroid within 1 m). False: G from the robot itself, as in the seed.
 
 Modes, in the seed's priority [SEED]:
   1. partition     an obstacle hit (a proximity beam not explained by a visible robot's body)
@@ -72,8 +78,10 @@ No neighbour within SB and no goal [OURS]: lost_behaviour "stop" (v = omega = 0)
 Motion [OURS; the seed's robots are points that jump to p_t]. u = p_t, then
     robots closer than safety_m:   push (safety_m - r_j) safety_gain away from each; then
                                    _SLIDE_PASSES passes remove lam a of the part a of u toward
-                                   each (lam = closeness in [0, 1]) and add slide * lam a to its
-                                   right, so jammed robots slide past each other;
+                                   each (lam = closeness in [0, 1]) and add slide * lam a to
+                                   the side u already passes it on (slide_along; its right on
+                                   a tie, or always its right without slide_along), so jammed
+                                   robots slide past each other;
     obstacle hits within obstacle_range_m of the rim: remove lam a of the part of u toward the
                                    hit (no push, so two gap edges do not cancel the pull through
                                    the gap); within obstacle_push_m also push away;
@@ -81,8 +89,13 @@ Motion [OURS; the seed's robots are points that jump to p_t]. u = p_t, then
     omega = clip(turn_gain e, +-omega_max) * min(1, |u| / turn_full_m),
     v = min(v_lim, speed_gain |u|) max(cos e, 0),  v = omega = 0 when |u| < arrive_m,
 with v_lim = v_lead_mps for a virtual s1 (followers, at v_max_mps, catch up; a follower lags
-v_lead / speed_gain). A speed governor then lets one tick close at most governor_share of the
-gap (minus clearance_m) to any robot or obstacle hit ahead of the motion. Stall kick: when
+v_lead / speed_gain). A speed governor with a braking model then limits v so that the
+stopping distance s (motor_lag_s + dt) + s^2 / (2 brake_mps2), s the larger of the command
+and the speed measured from the wheel encoders (obs.wheel_vel_rad_s), fits in governor_share
+of the gap (minus clearance_m) to every robot ahead (the other robot may close its share) and
+governor_wall_share of the gap to every obstacle hit ahead; measured faster than that, it
+brakes (v = 0, turn rate held at the measured one so the wheels spend their acceleration on
+stopping). Stall kick: when
 |p_t| > stall_target_m but |v| < stall_v_mps for stall_s, the robot reverses on an arc with a
 turn rate drawn from self.rng for kick_s (three robots jammed in a doorway otherwise wait
 forever).
@@ -187,13 +200,20 @@ class FishSchool(App):
         "lead_straight": True,            # a robot whose s1 is the virtual point drives straight at
                                           # it (ours; seed: Algorithm-1 with an s2, whose side flips
                                           # when the robot is on the line p_v - p_s2: a wiggle)
+        "goal_from_centroid": True,       # G is the goal's bearing from the centroid of this robot
+                                          # and the robots it sees within SB (ours; False: from
+                                          # the robot itself, the seed's reading)
+        "goal_arrival_m": 0.5,            # m, the goal is reached when it is this close to that
+                                          # point: no G (ours; 0 = never)
         # --- partition (geographic constraint) ----------------------------------------------
         "partition": True,                # seed 4.3 on/off (off: walls only via the safety layer)
         "constraint_range_m": 1.5,        # m from the rim: an obstacle hit this close is a
                                           # constraint ...
         "constraint_fov_rad": 1.4,        # rad, ... if less than this from G (heading without G)
         "passage_min_width_m": 0.5,       # m, narrower openings are not passageways (0.36 m body)
-        "passage_fov_rad": math.pi / 2,   # rad, passages with a bisector farther from G are ignored
+        "passage_fov_rad": 2.0,           # rad, passages with a bisector farther from G are ignored
+                                          # (pi/2 measured: a robot at the wall beside the gap,
+                                          # with G along the wall, missed it and was left behind)
         # --- unification ------------------------------------------------------------------------
         "unification": True,              # seed 4.4 on/off
         "group_range_frac": 1.2,          # 1, group links and D_u: closer than this * d_u
@@ -217,13 +237,24 @@ class FishSchool(App):
         "safety_gain": 1.5,               # 1, metres of u per metre inside safety_m
         "slide": 1.0,                     # 1, inside safety_m the part of u toward a robot is
                                           # removed (scaled by closeness) and this fraction of it
-                                          # turned to the robot's right: jammed robots slide past
+                                          # turned sideways: jammed robots slide past each other
+        "slide_along": True,              # slide on the side u already passes the robot on (its
+                                          # right on a tie); False: always to its right (a
+                                          # handed rule: a jammed crowd drifts one way)
         "obstacle_range_m": 0.30,         # m from the rim: the part of u toward a closer obstacle
                                           # hit is removed in proportion to closeness (no push)
         "obstacle_push_m": 0.10,          # m from the rim, closer obstacle hits also repel
         "obstacle_gain": 1.5,             # 1, metres of u per metre inside obstacle_push_m
         "clearance_m": 0.04,              # m, rim gap the speed governor keeps
-        "governor_share": 0.5,            # 1, fraction of the remaining gap one tick may close
+        "governor_share": 0.5,            # 1, share of the gap (minus clearance) to a robot that
+                                          # this robot's stopping distance may use (the other
+                                          # robot, running the same rule, may close the rest)
+        "governor_wall_share": 0.9,       # 1, the same for an obstacle hit (walls do not move)
+        "governor_turn": True,            # the governor also checks the bearing after turning
+                                          # for lag + dt at the commanded rate
+        "motor_lag_s": 0.05,              # s, wheel-motor first-order lag (the robot's spec)
+        "brake_mps2": 1.5,                # m/s^2, braking the wheels can do (spec: 25 rad/s^2
+                                          # at a 0.06 m wheel)
         "proximity_robot_tol_m": 0.10,    # m, a beam hit this close to a robot body is that robot
         # --- jam escape (ours) ----------------------------------------------------------------
         "stall_kick": True,               # back off on a random arc when jammed
@@ -257,6 +288,8 @@ class FishSchool(App):
         self._sb = float(p["sensing_boundary_m"])
         self._dv = float(p["virtual_distance_m"])
         self._sector = float(p["sector_half_rad"])
+        self._arrival = float(p["goal_arrival_m"])
+        self._g_centroid = bool(p["goal_from_centroid"])
         self._partition = bool(p["partition"])
         self._c_range = float(p["constraint_range_m"])
         self._c_fov = float(p["constraint_fov_rad"])
@@ -280,11 +313,21 @@ class FishSchool(App):
         self._safety = float(p["safety_m"])
         self._k_s = float(p["safety_gain"])
         self._slide = float(p["slide"])
+        self._slide_along = bool(p["slide_along"])
         self._R = float(p["obstacle_range_m"])
         self._push = float(p["obstacle_push_m"])
         self._k_o = float(p["obstacle_gain"])
         self._clear = float(p["clearance_m"])
         self._share = float(p["governor_share"])
+        self._share_wall = float(p["governor_wall_share"])
+        self._lag = float(p["motor_lag_s"])
+        self._brake = max(float(p["brake_mps2"]), _TINY)
+        self._r_wheel = geometry.wheel_radius_m
+        self._axle = geometry.axle_m
+        self._v_meas = 0.0                # measured forward speed of this tick (m/s)
+        self._w_meas = 0.0                # measured turn rate of this tick (rad/s)
+        self._braking = False             # the governor braked this tick (telemetry and turn hold)
+        self._turn_aware = bool(p["governor_turn"])
         self._tol = float(p["proximity_robot_tol_m"])
         self._wander = p["lost_behaviour"] == "wander"
         self._wander_v = float(p["wander_speed_mps"])
@@ -345,6 +388,21 @@ class FishSchool(App):
             if best is None or key < best:
                 best = key
         return best
+
+    def _goal_seen(self, goal, pts: list[_Pt]) -> tuple[float, float] | None:
+        """(range, bearing) of the goal from the point G is taken from: the robot itself, or
+        (goal_from_centroid) the centroid of itself and the robots it sees within SB. The sum
+        runs in the (range, bearing) order of pts."""
+        if goal is None or not self._g_centroid or not pts:
+            return goal
+        sx = sy = 0.0
+        for p in pts:
+            sx += p.x
+            sy += p.y
+        k = 1.0 / (len(pts) + 1)
+        gx = goal[0] * math.cos(goal[1]) - sx * k
+        gy = goal[0] * math.sin(goal[1]) - sy * k
+        return math.hypot(gx, gy), math.atan2(gy, gx)
 
     def _beams(self, obs: Observation, pts: list[_Pt]) -> list:
         """Per beam: (alpha, rho, hx, hy) for an obstacle hit (rad, m from the rim, hit point in
@@ -495,7 +553,7 @@ class FishSchool(App):
     def _select(self, pts: list[_Pt], goal, beams,
                 obs_max: float) -> tuple[str, _Pt | None, _Pt | None]:
         """The mode and (s1, s2) in the seed's priority (the module docstring)."""
-        g = None if goal is None else goal[1]
+        g = None if goal is None or goal[0] <= self._arrival else goal[1]
         ref = 0.0 if g is None else g
         if self._partition and beams and self._constraint(beams, ref):
             f = self._passage(beams, ref, self._body + obs_max)
@@ -552,8 +610,11 @@ class FishSchool(App):
                     a = ux * cx + uy * cy              # what still drives toward the robot
                     if a > 0.0:
                         la = min(1.0, (self._safety - p.r) / span) * a
-                        ux += la * (self._slide * cy - cx)
-                        uy -= la * (self._slide * cx + cy)
+                        side = 1.0
+                        if self._slide_along and ux * cy - uy * cx < 0.0:
+                            side = -1.0                # u already passes it on the left
+                        ux += la * (side * self._slide * cy - cx)
+                        uy -= la * (side * self._slide * cx + cy)
         o_span = max(self._R - self._clear, _TINY)
         for hit in beams:
             if hit is not None and hit[1] < self._R:
@@ -587,28 +648,59 @@ class FishSchool(App):
         align = math.cos(err)
         if align > 0.0:
             v = self._dir * min(v_lim, self._k_v * norm) * align
-            v = self._govern(v, pts, beams, dt)
+            self._braking = False
+            v = self._govern(v, pts, beams, dt, w)
+            if self._braking:
+                w = self._hold_turn(w)
         return Command(v, w)
 
-    def _govern(self, v: float, pts: list[_Pt], beams, dt: float) -> float:
-        """One tick may close at most governor_share of the gap to what the robot moves toward."""
+    def _hold_turn(self, w: float) -> float:
+        """While braking, keep the measured turn rate (within the commanded sense): the wheels
+        then spend their acceleration limit on stopping, not on changing the turn."""
+        wm = self._w_meas
+        return max(-abs(w), min(abs(w), wm)) if w * wm > 0.0 else 0.0
+
+    def _govern(self, v: float, pts: list[_Pt], beams, dt: float, w: float = 0.0) -> float:
+        """Speed governor with a braking model [OURS]. Moving at speed s, the robot commanded
+        now and told to stop at the next tick travels at most
+
+            s (lag + dt) + s^2 / (2 a)          (lag = motor_lag_s, a = brake_mps2)
+
+        toward what lies ahead of its motion; that must fit in governor_share of the gap
+        (minus clearance_m) to each robot ahead (the other robot, running the same rule, may
+        close its own share) and governor_wall_share of the gap to each obstacle hit, both
+        divided by the cosine c between the motion and the bearing (the larger of c now and c
+        after turning at w for lag + dt). s is the larger of the command and the measured wheel
+        speed: when the measured speed already exceeds the limit, the command is 0 (brake)."""
         if dt <= 0.0 or v == 0.0:
             return v
         sgn = 1.0 if v > 0.0 else -1.0
-        lim = abs(v)
+        T = self._lag + dt
+        turn = w * T if self._turn_aware else 0.0
+        ct, st = math.cos(turn), math.sin(turn)
+        budget = math.inf
         contact = 2.0 * self._body + self._clear
         for p in pts:
-            c = sgn * p.x / p.r
+            cx, cy = p.x / p.r, p.y / p.r
+            c = max(sgn * cx, sgn * (cx * ct + cy * st))
             if c > 1e-9:
-                gap = p.r - contact
-                lim = min(lim, self._share * gap / (dt * c) if gap > 0.0 else 0.0)
+                budget = min(budget, self._share * (p.r - contact) / c)
         for hit in beams:
             if hit is not None:
-                c = sgn * math.cos(hit[0])
+                cx, cy = math.cos(hit[0]), math.sin(hit[0])
+                c = max(sgn * cx, sgn * (cx * ct + cy * st))
                 if c > 1e-9:
-                    gap = hit[1] - self._clear
-                    lim = min(lim, self._share * gap / (dt * c) if gap > 0.0 else 0.0)
-        return sgn * lim
+                    budget = min(budget, self._share_wall * (hit[1] - self._clear) / c)
+        if budget == math.inf:
+            return v
+        if budget <= 0.0:
+            return 0.0
+        a = self._brake
+        lim = a * (math.sqrt(T * T + 2.0 * budget / a) - T)
+        if sgn * self._v_meas > lim:
+            self._braking = True
+            return 0.0
+        return sgn * min(abs(v), lim)
 
     def _lost(self, obs: Observation, pts, beams) -> Command:
         if not self._wander:
@@ -616,18 +708,22 @@ class FishSchool(App):
         if obs.t_s >= self._wander_until:
             self._wander_omega = (2.0 * self.rng.random() - 1.0) * self._wander_w
             self._wander_until = obs.t_s + self._wander_T
-        v = self._govern(self._wander_v, pts, beams, obs.dt_s)
+        v = self._govern(self._wander_v, pts, beams, obs.dt_s, self._wander_omega)
         return Command(v, self._wander_omega)
 
     # --------------------------------------------------------------------------------- step
     def step(self, obs: Observation) -> Command:
         all_pts = self._neighbours(obs)
+        wl, wr = obs.wheel_vel_rad_s
+        self._v_meas = 0.5 * self._r_wheel * (wl + wr)
+        self._w_meas = self._r_wheel * (wr - wl) / self._axle
         pts = [p for p in all_pts if p.r <= self._sb]
         goal = self._goal(obs)
         beams = self._beams(obs, all_pts)
         self.goal_bearing = None if goal is None else goal[1]
         self.passage = None
-        mode, s1, s2 = self._select(pts, goal, beams, obs.proximity_max_m)
+        mode, s1, s2 = self._select(pts, self._goal_seen(goal, pts), beams,
+                                    obs.proximity_max_m)
         self.mode = mode
         self.s1 = None if s1 is None else (s1.x, s1.y)
         self.s2 = None if s2 is None else (s2.x, s2.y)
@@ -657,4 +753,5 @@ class FishSchool(App):
     def _kick(self, pts: list[_Pt], beams, dt: float) -> Command:
         """Jam escape [OURS]: reverse on the drawn arc for kick_s (speed-governed)."""
         self._kick_left_s -= dt
-        return Command(self._govern(-self._kick_v, pts, beams, dt), self._kick_omega)
+        return Command(self._govern(-self._kick_v, pts, beams, dt, self._kick_omega),
+                       self._kick_omega)
