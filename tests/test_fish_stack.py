@@ -40,6 +40,8 @@ def test_partition_gets_a_small_school_through_a_passage_the_goal_misses(run):
     off = run("fish-passage", "app.params.partition=false", robots=10, duration_s=80.0, seed=2)
     _ok(on), _ok(off)
     t_on, t_off = _all_through_s(on), _all_through_s(off)
+    assert on.metrics["finish_time_s"] == t_on and off.metrics["finish_time_s"] == t_off   # world.finish_x_m
+    assert on.metrics["finish_count"] == 10
     assert t_on is not None and t_on < 70.0
     assert t_off is None or t_on < t_off
     assert on.metrics["collisions"] == 0 and off.metrics["collisions"] == 0

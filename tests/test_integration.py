@@ -368,3 +368,16 @@ def test_robot_started_after_its_launcher_died_exits():
     cmd[cmd.index(flag[0])] = "--die-with-parent=1"          # pid 1 is not this robot's parent
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
     assert p.returncode == 1 and "launcher 1 died before this robot started" in p.stderr
+
+
+def test_readme_scenario_example_is_a_valid_scenario(tmp_path):
+    """The README's scenario-format block is kept true: it loads, with every key it shows."""
+    import re
+    from pathlib import Path
+    from tools.scenario import load_scenario
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", text, re.S).group(1)
+    (tmp_path / "readme.toml").write_text(block)
+    sc = load_scenario(str(tmp_path / "readme.toml"))
+    assert sc.world.obstacles[-1].motion["type"] == "waypoints" and sc.world.finish_x_m == 6.4
+    assert sc.faults.events and sc.app.name == "rf-polygon"

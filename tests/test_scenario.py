@@ -326,7 +326,8 @@ encoder_cpr = 512
 [world]
 arena = "none"
 obstacles = [{type = "circle", center = [1, 2], radius = 0.1},
-             {type = "polygon", points = [[0, 0], [1, 0], [0.5, 0.30000000000000004]]}]
+             {type = "polygon", points = [[0, 0], [1, 0], [0.5, 0.30000000000000004]], motion = {type = "waypoints", points = [[0, 0, 0], [2, 1, 0.5]], repeat = "loop"}}]
+finish_x_m = 4.5
 [start]
 mode = "poses"
 poses = [[0, 0, 0], [1, 0, 0.1], [2, 0, -3.0e-7]]

@@ -142,6 +142,11 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         metrics.update(lm)
         series[GROUPS_SERIES] = ls["groups"]
         series[LATTICE_SERIES] = ls["lattice"]
+    if sc.world.finish_x_m is not None and len(t):
+        past = poses[:, :, 0] > sc.world.finish_x_m
+        done = np.flatnonzero(past.all(axis=1))
+        metrics["finish_time_s"] = float(t[done[0]]) if len(done) else None
+        metrics["finish_count"] = int(past[-1].sum())
     if telemetry and "telemetry" in result.extra:
         tm, ts = telemetry_metrics(t, poses, result.extra["telemetry"], telemetry)
         metrics.update(tm)
@@ -289,6 +294,9 @@ def summary(metrics: dict, out_dir: Path) -> str:
            ("goal reached", _fmt(m["goal_reached_time_s"], ".1f", " s") if not isinstance(m["goal_reached_time_s"], list)
             else ", ".join(_fmt(x, ".1f", " s") for x in m["goal_reached_time_s"]))]
           if "lattice_quality_final" in m else []),
+        *([("finish line", (f"all {m['robots']} past it at {m['finish_time_s']:.1f} s" if m["finish_time_s"] is not None
+                            else f"{m['finish_count']} of {m['robots']} past it at the end"))]
+          if "finish_count" in m else []),
         ("min pair distance", _fmt(m["min_pair_distance_m"], ".3f", " m")),
         ("collisions", str(m["collisions"])),
         ("deadline misses", str(m["deadline_misses"])),

@@ -125,6 +125,7 @@ class WorldConfig:
     arena: Box | None = (-6.0, -6.0, 6.0, 6.0)
     obstacles: tuple[Obstacle, ...] = ()
     goals: tuple = ()
+    finish_x_m: float | None = None   # a finish line x = this: metrics finish_time_s / finish_count
 
 
 @dataclass(frozen=True)
@@ -264,7 +265,8 @@ class Scenario:
             "robot": {k: getattr(self.robot, k) for k in RobotSpec.field_names()},
             "world": {"arena": "none" if self.world.arena is None else list(self.world.arena),
                       "obstacles": [o.to_dict() for o in self.world.obstacles],
-                      "goals": [dict(g) for g in self.world.goals]},
+                      "goals": [dict(g) for g in self.world.goals],
+                      **({"finish_x_m": self.world.finish_x_m} if self.world.finish_x_m is not None else {})},
             "start": {"mode": self.start.mode, "area": list(self.start.area),
                       "min_separation_m": self.start.min_separation_m,
                       "radius_m": self.start.radius_m,
@@ -732,7 +734,7 @@ def _robot(ctx: _Ctx, raw: dict) -> RobotSpec:
 
 
 def _world(ctx: _Ctx, raw: dict) -> WorldConfig:
-    ctx.keys(raw, ["arena", "obstacles", "goals"], "world.")
+    ctx.keys(raw, ["arena", "obstacles", "goals", "finish_x_m"], "world.")
     arena = ctx.value("world.arena", raw.get("arena", list(WorldConfig().arena or ())), _arena)
     obstacles = ctx.value("world.obstacles", raw.get("obstacles", []), _list)
     goals = []
@@ -742,7 +744,8 @@ def _world(ctx: _Ctx, raw: dict) -> WorldConfig:
             raise ctx.error(path, f"{path} must be a table with position = [x, y] (and optional velocity), got {_fmt(g)}")
         ctx.keys(g, ["position", "velocity"], f"{path}.")
         goals.append({k: list(ctx.value(f"{path}.{k}", v, _vec(2, "[x, y]"))) for k, v in g.items()})
-    return WorldConfig(arena=arena,
+    finish = ctx.value("world.finish_x_m", raw["finish_x_m"], _float()) if "finish_x_m" in raw else None
+    return WorldConfig(arena=arena, finish_x_m=finish,
                        obstacles=tuple(_obstacle(ctx, o, f"world.obstacles[{i}]")
                                        for i, o in enumerate(obstacles)), goals=tuple(goals))
 
