@@ -58,3 +58,29 @@ def test_school_divides_between_two_goals(run):
     for goal in ((10.0, 3.5), (10.0, -3.5)):
         d = np.hypot(*(end - np.array(goal)).T)
         assert d.min() < 0.5 and (d < 2.0).sum() >= 3
+
+
+def test_school_splits_through_three_passageways_and_rejoins(run):
+    """fish-partition (15 robots, three 1 m passageways): more than one group while passing,
+    one group again at the end, everybody through, no collision."""
+    out = run("fish-partition")
+    m = _ok(out)
+    assert m["finish_time_s"] is not None and m["collisions"] == 0
+    ser = np.genfromtxt(out.out_dir / "series.csv", delimiter=",", names=True)
+    passing = (ser["t_s"] > 15.0) & (ser["t_s"] <= m["finish_time_s"])
+    assert ser["groups"][passing].max() > 1 and m["groups_final"] == 1
+
+
+def test_two_small_schools_merge(run):
+    """fish-unification with two 7-robot lattice patches 2.2 m apart (no goal): one group at
+    the end."""
+    d, rows = 0.6, []
+    for k in range(14):
+        row, col = divmod(k % 7, 3)
+        y0 = 0.0 if k < 7 else 1.2 + 2.2                  # second patch 2.2 m past the first's top
+        rows.append([row * d * 3 ** 0.5 / 2, y0 + (col + 0.5 * (row % 2)) * d, 0.0])
+    poses = "[" + ", ".join(f"[{x!r}, {y!r}, 0.0]" for x, y, _ in rows) + "]"
+    out = run("fish-unification", f"start.poses={poses}", robots=14, duration_s=30.0)
+    m = _ok(out)
+    ser = np.genfromtxt(out.out_dir / "series.csv", delimiter=",", names=True)
+    assert ser["groups"][0] == 2 and m["groups_final"] == 1 and m["collisions"] == 0
