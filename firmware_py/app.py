@@ -27,10 +27,17 @@ class Geometry:
     body_radius_m: float = 0.18
     max_wheel_speed_rad_s: float = 12.5
     encoder_cpr: int = 2048
+    motor_time_constant_s: float = 0.05     # the wheel motors' first-order lag
+    max_wheel_accel_rad_s2: float = 25.0    # their acceleration limit at the wheel
 
     @property
     def max_speed_mps(self) -> float:
         return self.max_wheel_speed_rad_s * self.wheel_radius_m
+
+    @property
+    def max_accel_mps2(self) -> float:
+        """The fastest a wheel's rim can speed up or brake, m/s^2."""
+        return self.max_wheel_accel_rad_s2 * self.wheel_radius_m
 
 
 @dataclass(slots=True)
@@ -76,9 +83,11 @@ class App:
     """Base class of a firmware app. Subclasses set ``name`` and implement ``step``. An app may
     publish values for the experimenter (its estimates, its internal state) by naming them in
     ``TELEMETRY`` and returning them, in that order, from ``telemetry()`` (called after each step;
-    NaN for "no value")."""
+    NaN for "no value"). ``ROBOT_PARAMS`` maps parameters that describe the robot itself (its
+    motors) to the Geometry attribute they default to when the scenario does not set them."""
     name = ""
     TELEMETRY: tuple[str, ...] = ()
+    ROBOT_PARAMS: dict[str, str] = {}
 
     def telemetry(self) -> tuple[float, ...]:
         return ()

@@ -36,6 +36,17 @@ def merge_params(app: str, user: dict, defaults: dict, choices: dict | None = No
 
 
 
+def robot_defaults(p: dict, user: dict, geometry, robot_params: dict) -> dict:
+    """Parameters that describe the robot itself (its motors) default to its Geometry, the
+    configuration flashed with the firmware, rather than to the DEFAULTS table (which lists the
+    AmigoBot's values), unless the user sets them. ``robot_params`` maps a parameter to the
+    Geometry attribute it defaults to (an app's ROBOT_PARAMS). Updates and returns ``p``."""
+    for key, attr in robot_params.items():
+        if key not in user:
+            p[key] = getattr(geometry, attr)
+    return p
+
+
 def _number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 

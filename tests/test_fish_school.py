@@ -441,3 +441,14 @@ def test_tracking_two_goals_divides_the_school():
         assert (d < 2.0).sum() >= 4                       # and a group around it
     assert r.groups[-1] >= 2
     assert r.collisions == 0
+
+
+def test_motor_constants_default_to_the_robots_geometry():
+    """motor_lag_s and brake_mps2 describe the robot: unset, they come from its Geometry (the
+    firmware's configuration), so a scenario's [robot] motor values reach the governor."""
+    geo = Geometry(wheel_radius_m=0.05, motor_time_constant_s=0.1, max_wheel_accel_rad_s2=10.0)
+    app = FishSchool(0, 1, {}, geo, random.Random(0))
+    assert app.cfg["motor_lag_s"] == 0.1 and app.cfg["brake_mps2"] == pytest.approx(0.5)
+    app = FishSchool(0, 1, {"motor_lag_s": 0.02}, geo, random.Random(0))
+    assert app.cfg["motor_lag_s"] == 0.02 and app.cfg["brake_mps2"] == pytest.approx(0.5)
+    assert FishSchool(0, 1, {}, Geometry(), random.Random(0)).cfg["brake_mps2"] == FishSchool.DEFAULTS["brake_mps2"]

@@ -381,3 +381,16 @@ def test_readme_scenario_example_is_a_valid_scenario(tmp_path):
     sc = load_scenario(str(tmp_path / "readme.toml"))
     assert sc.world.obstacles[-1].motion["type"] == "waypoints" and sc.world.finish_x_m == 6.4
     assert sc.faults.events and sc.app.name == "rf-polygon"
+
+
+def test_firmware_geometry_carries_the_robots_motor_constants():
+    import json as _json
+    from tools.launcher import firmware_command
+    from tools.scenario import load_scenario
+    sc = load_scenario("lft-obstacles", ["robot.motor_time_constant_s=0.08", "robot.max_wheel_accel_rad_s2=12.0"])
+    cmd = firmware_command(sc, 0, "x", "tcp/127.0.0.1:9")
+    geo = _json.loads(cmd[cmd.index("--geometry") + 1])
+    assert geo["motor_time_constant_s"] == 0.08 and geo["max_wheel_accel_rad_s2"] == 12.0
+    from firmware_py.app import Geometry, get_app
+    app = get_app("lft")(1, 3, dict(sc.app.params), Geometry(**geo), __import__("random").Random(0))
+    assert app._wacc == 12.0

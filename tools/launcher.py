@@ -33,7 +33,7 @@ from hostsim.start import start_poses
 from hostsim.world import World, world_from_tables
 
 from . import results as res
-from .scenario import Scenario
+from .scenario import Scenario, geometry_of
 
 EXIT_GRACE_S = 2.0          # robots must exit this long after the end of the run ...
 EXIT_GRACE_PER_ROBOT_S = 0.05   # ... plus this per robot: a hundred interpreters tearing down
@@ -116,8 +116,7 @@ def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *,
     """The firmware's command line. ``endpoint``: the zenoh router (``tcp/127.0.0.1:P``) or, on
     CAN, the socketcand hub (``127.0.0.1:P``)."""
     spec = sc.robot
-    geometry = {"wheel_radius_m": spec.wheel_radius_m, "axle_m": spec.axle_m, "body_radius_m": spec.body_radius_m,
-                "max_wheel_speed_rad_s": spec.max_wheel_speed_rad_s, "encoder_cpr": spec.encoder_cpr}
+    geometry = asdict(geometry_of(spec))
     params = dict(sc.app.params)          # the app's DEFAULTS with the scenario's values
     if sc.run.bus == "can":
         host, port = endpoint.rsplit(":", 1)

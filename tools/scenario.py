@@ -595,7 +595,7 @@ def validate_scenario(raw: Mapping, *, label: str = "<dict>", source: str = "<di
     formation = FormationConfig(**ctx.section(formation_raw, FormationConfig, _FORMATION_CHECKS,
                                               "formation."))
     formation = _formation_shape(ctx, formation, run.robots)
-    app, formation = _app(ctx, ctx.table(raw, "app"), formation, "edge_m" in formation_raw)
+    app, formation = _app(ctx, ctx.table(raw, "app"), formation, "edge_m" in formation_raw, robot)
     faults = _faults(ctx, ctx.table(raw, "faults"), run.robots)
     can = CanConfig(**ctx.section(ctx.table(raw, "can"), CanConfig, _CAN_CHECKS, "can."))
     return Scenario(name=name, description=description, run=run, robot=robot, world=world,
@@ -879,9 +879,22 @@ def _box_inside(inner: Box, outer: Box) -> bool:
             and inner[3] <= outer[3])
 
 
-def _app(ctx: _Ctx, raw: dict, formation: FormationConfig,
-         formation_edge_given: bool) -> tuple[AppConfig, FormationConfig]:
+def geometry_of(spec: RobotSpec) -> fw_app.Geometry:
+    """What the firmware is configured with of its own body: the robot's spec, less the
+    simulator-only parts."""
+    return fw_app.Geometry(wheel_radius_m=spec.wheel_radius_m, axle_m=spec.axle_m,
+                           body_radius_m=spec.body_radius_m,
+                           max_wheel_speed_rad_s=spec.max_wheel_speed_rad_s,
+                           encoder_cpr=spec.encoder_cpr,
+                           motor_time_constant_s=spec.motor_time_constant_s,
+                           max_wheel_accel_rad_s2=spec.max_wheel_accel_rad_s2)
+
+
+def _app(ctx: _Ctx, raw: dict, formation: FormationConfig, formation_edge_given: bool,
+         robot: RobotSpec) -> tuple[AppConfig, FormationConfig]:
     """App name and params (DEFAULTS updated with the given ones), and the shared edge length.
+    Parameters that describe the robot (the app's ROBOT_PARAMS), when not given, come from
+    [robot] instead of DEFAULTS, so the resolved scenario shows what the firmware will use.
 
     An app parameter ``edge_m`` and ``formation.edge_m`` are one quantity (the metrics measure
     the shape the app was asked for): the one set by the higher-precedence layer is used for
@@ -898,6 +911,10 @@ def _app(ctx: _Ctx, raw: dict, formation: FormationConfig,
                                       f"{', '.join(given)}")
     ctx.keys(given, list(defaults), "app.params.")
     params = dict(defaults)
+    geometry = geometry_of(robot)
+    for k, attr in getattr(cls, "ROBOT_PARAMS", {}).items():
+        if k in params:
+            params[k] = getattr(geometry, attr)
     for k, v in given.items():
         params[k] = ctx.value(f"app.params.{k}", v, _like(defaults[k]))
     if edge_key in defaults and formation.shape != "none":

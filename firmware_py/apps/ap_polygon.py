@@ -102,7 +102,8 @@ import struct
 
 from .. import formation
 from ..app import App, Command, Observation, radio_items, register
-from .flores import DRIVE_DEFAULTS, drive_from_params, finite_pose, merge_params
+from .flores import DRIVE_DEFAULTS, DRIVE_ROBOT_PARAMS, drive_from_params, finite_pose, merge_params
+from ..params import robot_defaults
 
 _TWO_PI = 2.0 * math.pi
 _TINY = 1e-12
@@ -136,6 +137,7 @@ def decode_state(payload) -> tuple[float, float, float] | None:
 class ApPolygon(App):
     """Seed 000 Absolute Position formation control of a regular n-gon (module docstring)."""
     name = "ap-polygon"
+    ROBOT_PARAMS = DRIVE_ROBOT_PARAMS                # the wheels' limit comes from the robot's Geometry
 
     DEFAULTS: dict = {
         # --- formation (1.) ---------------------------------------------------------------
@@ -182,7 +184,8 @@ class ApPolygon(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = merge_params(self.name, params, self.DEFAULTS, _CHOICES)
+        p = robot_defaults(merge_params(self.name, params, self.DEFAULTS, _CHOICES), params,
+                           geometry, self.ROBOT_PARAMS)
         self.cfg = p
         n = n_robots
         d = float(p["edge_m"])

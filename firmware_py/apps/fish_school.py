@@ -109,6 +109,7 @@ from __future__ import annotations
 import math
 
 from ..app import App, Command, Observation, register
+from ..params import robot_defaults
 
 _TWO_PI = 2.0 * math.pi
 _SQRT3 = math.sqrt(3.0)
@@ -187,6 +188,7 @@ def _second(s1: _Pt, pts: list[_Pt]) -> _Pt | None:
 class FishSchool(App):
     """Seed 004 fish-school flocking: maintenance, partition, unification, tracking."""
     name = "fish-school"
+    ROBOT_PARAMS = {"motor_lag_s": "motor_time_constant_s", "brake_mps2": "max_accel_mps2"}   # from the Geometry
 
     FORMATION_EDGE_PARAM = "d_u_m"        # the scenario's formation.edge_m is d_u
     DEFAULTS: dict = {
@@ -252,9 +254,10 @@ class FishSchool(App):
         "governor_wall_share": 0.9,       # 1, the same for an obstacle hit (walls do not move)
         "governor_turn": True,            # the governor also checks the bearing after turning
                                           # for lag + dt at the commanded rate
-        "motor_lag_s": 0.05,              # s, wheel-motor first-order lag (the robot's spec)
-        "brake_mps2": 1.5,                # m/s^2, braking the wheels can do (spec: 25 rad/s^2
-                                          # at a 0.06 m wheel)
+        "motor_lag_s": 0.05,              # s, wheel-motor first-order lag (default: the robot's
+                                          # Geometry.motor_time_constant_s; AmigoBot 0.05)
+        "brake_mps2": 1.5,                # m/s^2, braking the wheels can do (default: the robot's
+                                          # Geometry.max_accel_mps2; AmigoBot 25 rad/s^2 * 0.06 m)
         "proximity_robot_tol_m": 0.10,    # m, a beam hit this close to a robot body is that robot
         # --- jam escape (ours) ----------------------------------------------------------------
         "stall_kick": True,               # back off on a random arc when jammed
@@ -278,6 +281,7 @@ class FishSchool(App):
             raise ValueError(f"fish-school: unknown parameter(s) {unknown}")
         p = dict(self.DEFAULTS)
         p.update(params)
+        robot_defaults(p, params, geometry, self.ROBOT_PARAMS)
         self.cfg = p
         if p["lost_behaviour"] not in ("stop", "wander"):
             raise ValueError(f"fish-school: lost_behaviour must be 'stop' or 'wander', "

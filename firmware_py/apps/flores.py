@@ -95,7 +95,7 @@ import operator
 import struct
 
 from ..app import App, Command, Geometry, Observation, radio_items, register
-from ..params import merge_params  # noqa: F401  (re-exported for ap_polygon)
+from ..params import merge_params, robot_defaults  # noqa: F401  (merge_params re-exported for ap_polygon)
 
 _S3 = math.sqrt(3.0)
 _F32_MAX = 3.0e38
@@ -245,6 +245,9 @@ def drive_from_params(p: dict, geometry: Geometry) -> Drive:
                  float(p["wheel_accel_rad_s2"]))
 
 
+DRIVE_ROBOT_PARAMS = {"wheel_accel_rad_s2": "max_wheel_accel_rad_s2"}   # the robot's own: App.ROBOT_PARAMS
+
+
 DRIVE_DEFAULTS: dict = {
     "wheel_speed_frac": 1.0,          # 1, wheel speed limit / geometry's maximum
     "governor": True,                 # cap the closing speed toward robots (5.)
@@ -254,8 +257,8 @@ DRIVE_DEFAULTS: dict = {
                                       # wheels: 25 rad/s^2 * 0.06 m)
     "brake_lag_s": 0.15,              # s, added to the period before braking counts (motor
                                       # lag 0.05 s and margin; rf-polygon's value)
-    "wheel_accel_rad_s2": 25.0,       # rad/s^2, slew limit of the wheel set-points (hostsim's
-                                      # motors); 0: off
+    "wheel_accel_rad_s2": 25.0,       # rad/s^2, slew limit of the wheel set-points (default:
+                                      # the robot's Geometry.max_wheel_accel_rad_s2); 0: off
 }
 
 
@@ -263,6 +266,7 @@ DRIVE_DEFAULTS: dict = {
 class Flores(App):
     """Seed 002 saturated formation control with unstable-focus repulsion (module docstring)."""
     name = "flores"
+    ROBOT_PARAMS = DRIVE_ROBOT_PARAMS                # the wheels' limit comes from the robot's Geometry
 
     DEFAULTS: dict = {
         # --- formation (2.) -------------------------------------------------------------
@@ -288,7 +292,8 @@ class Flores(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = merge_params(self.name, params, self.DEFAULTS, _CHOICES)
+        p = robot_defaults(merge_params(self.name, params, self.DEFAULTS, _CHOICES), params,
+                           geometry, self.ROBOT_PARAMS)
         self.cfg = p
         n = n_robots
         if n < 1 or not 0 <= robot_id < n:

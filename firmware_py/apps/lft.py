@@ -122,7 +122,7 @@ import operator
 import struct
 
 from ..app import App, Command, Observation, radio_items, register
-from ..params import merge_params  # noqa: F401  (re-exported for observer_lf)
+from ..params import merge_params, robot_defaults  # noqa: F401  (merge_params re-exported for observer_lf)
 
 _TWO_PI = 2.0 * math.pi
 _TINY = 1e-9
@@ -319,6 +319,7 @@ class Lft(App):
     """Seed 001 leader-follower formation with LFT and DWA (see the module docstring)."""
     name = "lft"
     TELEMETRY = ("eta",)                             # obstacle density in the field of view (seed's E_A)
+    ROBOT_PARAMS = {"wheel_accel_rad_s2": "max_wheel_accel_rad_s2"}   # from the robot's Geometry
 
     def telemetry(self) -> tuple[float, ...]:
         return (float(self.eta),)
@@ -364,7 +365,8 @@ class Lft(App):
         "dwa_margin_m": 0.03,           # m, added to the contact radii
         "dwa_brake_mps2": 1.0,          # m/s^2, deceleration assumed for stopping
         "dwa_brake_lag_s": 0.15,        # s, time before braking takes hold
-        "wheel_accel_rad_s2": 25.0,     # rad/s^2, wheel acceleration of the window
+        "wheel_accel_rad_s2": 25.0,     # rad/s^2, wheel acceleration of the window (default:
+                                        # the robot's Geometry.max_wheel_accel_rad_s2)
         "v_max_frac": 1.0,              # 1, V_MAX = this * geometry max speed
         "allow_reverse": True,          # candidates may drive backwards
         # --- leader (7.) ------------------------------------------------------------------
@@ -379,7 +381,8 @@ class Lft(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = merge_params("lft", params, self.DEFAULTS, _CHOICES)
+        p = robot_defaults(merge_params("lft", params, self.DEFAULTS, _CHOICES), params,
+                           geometry, self.ROBOT_PARAMS)
         self.cfg = p
         n = n_robots
         if n < 1 or not 0 <= robot_id < n:
