@@ -35,7 +35,8 @@ from hostsim.world import World, world_from_tables
 from . import results as res
 from .scenario import Scenario, geometry_of
 
-EXIT_GRACE_S = 2.0          # robots must exit this long after the end of the run ...
+EXIT_GRACE_S = 5.0          # robots must exit this long after the end of the run (they take
+                            # ~0.3 s; the rest is room for a loaded machine) ...
 EXIT_GRACE_PER_ROBOT_S = 0.05   # ... plus this per robot: a hundred interpreters tearing down
                                 # on two cores take longer than one (measured: 120 need ~4 s)
 TAIL_LINES = 12
