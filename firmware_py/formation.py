@@ -114,6 +114,25 @@ def polygon_positions(n: int, d: float) -> list[tuple[float, float]]:
             for i in range(n)]
 
 
+KIND_NONE, KIND_ADJ, KIND_DIAG, KIND_SELF = 0, 1, 2, 3   # neighbour_tables' edge kinds
+
+
+def neighbour_tables(n: int, robot_id: int, d: float) -> tuple[list[int], list[float]]:
+    """Robot ``robot_id``'s per-id tables for the n-gon of side d: the edge kind to every id
+    (KIND_ADJ, KIND_DIAG, KIND_NONE, or KIND_SELF for itself) and its desired distance (0 where
+    there is no edge). Built once at start-up, so the control loop only indexes lists."""
+    kinds = [KIND_NONE] * n
+    dists = [0.0] * n
+    for j in range(n):
+        if j == robot_id:
+            kinds[j] = KIND_SELF
+            continue
+        kind = edge_kind(n, robot_id, j)
+        if kind is not None:
+            kinds[j] = KIND_ADJ if kind == ADJACENT else KIND_DIAG
+            dists[j] = polygon_desired_distance(n, d, robot_id, j)
+    return kinds, dists
+
 class ActivationDistance:
     """Seed 000's false-formation avoidance (eq. 38, Table 1 in seconds), shared by rf-polygon
     and ap-polygon (their docstrings give each choice): unconnected pairs closer than

@@ -163,3 +163,17 @@ def test_firmware_exits_when_the_host_process_is_killed(tmp_path):
         assert "host disappeared" in out
     finally:
         host.kill()
+
+
+def test_wrap_angle_and_reverse_gear():
+    import math
+    from firmware_py.app import reverse_gear, wrap_angle
+    for a in (-7.0, -math.pi, 0.0, math.pi, 3.5, 100.0):
+        w = wrap_angle(a)
+        assert -math.pi < w <= math.pi and math.isclose(math.cos(w), math.cos(a), abs_tol=1e-12)
+    thr = math.sin(0.3)
+    assert reverse_gear(1, 1.7, thr) == (1, 1.7)                 # just behind 90 deg: stays forward
+    g, err = reverse_gear(1, 2.5, thr)                           # well behind: reverse, turn away
+    assert g == -1 and err == pytest.approx(2.5 - math.pi)
+    assert reverse_gear(-1, 1.45, thr)[0] == -1                  # hysteresis: still reverse
+    assert reverse_gear(-1, 0.5, thr) == (1, 0.5)

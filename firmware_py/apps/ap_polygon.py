@@ -110,7 +110,7 @@ _TINY = 1e-12
 _F32_MAX = 3.0e38
 AP_TAG = 0x41                               # "A"
 _PACK = struct.Struct("<Bfff")              # tag, x_m, y_m, E_local: 13 bytes
-_KIND_NONE, _KIND_ADJ, _KIND_DIAG, _KIND_SELF = 0, 1, 2, 3
+_KIND_NONE, _KIND_ADJ, _KIND_DIAG = formation.KIND_NONE, formation.KIND_ADJ, formation.KIND_DIAG
 _CHOICES = {"target_ref": ("closest", "centroid")}
 
 
@@ -218,16 +218,7 @@ class ApPolygon(App):
         self._timeout = float(p["radio_timeout_s"])
         self.drive = drive_from_params(p, geometry)
 
-        self._kind = [_KIND_NONE] * n
-        self._dist = [0.0] * n
-        for j in range(n):
-            if j == robot_id:
-                self._kind[j] = _KIND_SELF
-                continue
-            kind = formation.edge_kind(n, robot_id, j)
-            if kind is not None:
-                self._kind[j] = _KIND_ADJ if kind == formation.ADJACENT else _KIND_DIAG
-                self._dist[j] = formation.polygon_desired_distance(n, d, robot_id, j)
+        self._kind, self._dist = formation.neighbour_tables(n, robot_id, d)
 
         avoidance = bool(p["avoidance"])
         self._links = avoidance and n >= 6

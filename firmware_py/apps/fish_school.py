@@ -108,7 +108,7 @@ from __future__ import annotations
 
 import math
 
-from ..app import App, Command, Observation, register
+from ..app import App, Command, Observation, register, reverse_gear, wrap_angle
 from ..params import robot_defaults
 
 _TWO_PI = 2.0 * math.pi
@@ -118,14 +118,6 @@ _SLIDE_PASSES = 3
 
 MODE_MAINTENANCE, MODE_PARTITION, MODE_UNIFICATION, MODE_LOST = (
     "maintenance", "partition", "unification", "lost")
-
-
-def _wrap(a: float) -> float:
-    """Wrap an angle in rad to (-pi, pi]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
 
 
 def local_interaction(p_i: tuple[float, float], p_s1: tuple[float, float],
@@ -372,7 +364,7 @@ class FishSchool(App):
         for nb in obs.neighbours:
             r, a = nb.range_m, nb.bearing_rad
             if r > 0.0 and math.isfinite(r) and math.isfinite(a):
-                pts.append((r, _wrap(a)))
+                pts.append((r, wrap_angle(a)))
         pts.sort()
         return [_Pt(r, a) for r, a in pts]
 
@@ -388,7 +380,7 @@ class FishSchool(App):
                 continue
             if not (r >= 0.0 and math.isfinite(r) and math.isfinite(a)):
                 continue
-            key = (r, _wrap(a))
+            key = (r, wrap_angle(a))
             if best is None or key < best:
                 best = key
         return best
@@ -439,12 +431,12 @@ class FishSchool(App):
         return _Pt(self._dv, direction, virtual=True)
 
     def _in_sector(self, pts: list[_Pt], direction: float, half: float) -> list[_Pt]:
-        return [p for p in pts if abs(_wrap(p.a - direction)) <= half]
+        return [p for p in pts if abs(wrap_angle(p.a - direction)) <= half]
 
     def _constraint(self, beams, ref: float) -> bool:
         for hit in beams:
             if (hit is not None and hit[1] <= self._c_range
-                    and abs(_wrap(hit[0] - ref)) < self._c_fov):
+                    and abs(wrap_angle(hit[0] - ref)) < self._c_fov):
                 return True
         return False
 
@@ -477,8 +469,8 @@ class FishSchool(App):
                 ha, hb = beams[b], beams[nxt]
                 w = min(math.hypot(ha[2] - hb[2], ha[3] - hb[3]), w_open)
                 d = body + 0.5 * (ha[1] + hb[1])
-                direction = _wrap(ha[0] + 0.5 * span)
-                off = abs(_wrap(direction - ref))
+                direction = wrap_angle(ha[0] + 0.5 * span)
+                off = abs(wrap_angle(direction - ref))
                 if w >= self._w_min and off <= self._p_fov:
                     key = (-w / (d * d), off, direction)
                     if best is None or key < best:
@@ -539,7 +531,7 @@ class FishSchool(App):
         if g is None:
             ref = du[0]
         else:
-            ref = min(du, key=lambda p: (abs(_wrap(p.a - g)), p.r, p.a))
+            ref = min(du, key=lambda p: (abs(wrap_angle(p.a - g)), p.r, p.a))
         cw, rn = self._sweep_from(du, ref, -1.0)
         ccw, ln = self._sweep_from(du, ref, 1.0)
         span = cw + ccw
@@ -636,15 +628,10 @@ class FishSchool(App):
         if norm < self._arrive:
             return Command(0.0, 0.0)
         dth = math.atan2(uy, ux)
-        fwd = math.cos(dth)
         if self._reverse:
-            if self._dir > 0 and fwd < -self._rev_thr:
-                self._dir = -1
-            elif self._dir < 0 and fwd > self._rev_thr:
-                self._dir = 1
+            self._dir, err = reverse_gear(self._dir, dth, self._rev_thr)
         else:
-            self._dir = 1
-        err = dth if self._dir > 0 else _wrap(dth - math.pi)
+            self._dir, err = 1, dth
         w = max(-self._w_max, min(self._w_max, self._k_w * err))
         if norm < self._turn_full:
             w *= norm / self._turn_full

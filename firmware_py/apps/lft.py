@@ -121,7 +121,7 @@ import math
 import operator
 import struct
 
-from ..app import App, Command, Observation, radio_items, register
+from ..app import App, Command, Observation, radio_items, register, wrap_angle
 from ..params import merge_params, robot_defaults  # noqa: F401  (merge_params re-exported for observer_lf)
 
 _TWO_PI = 2.0 * math.pi
@@ -132,14 +132,6 @@ _TAG = 0x4C
 _MAX_ENTRIES = 8
 _ANG = 32767.0 / math.pi
 _HOPS_NONE = 255
-
-
-def _wrap(a: float) -> float:
-    """Wrap an angle in rad to (-pi, pi]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
 
 
 def _sig(x: float) -> float:
@@ -616,12 +608,12 @@ class Lft(App):
                 a_ji = self._rx_bear[j].get(me)
                 a_ij = self._prev_bear.get(j)
                 if a_ji is not None and a_ij is not None:
-                    meas = _wrap(a_ij - a_ji + math.pi + (self._rx_w[j] - w_me) * dt)
+                    meas = wrap_angle(a_ij - a_ji + math.pi + (self._rx_w[j] - w_me) * dt)
             if meas is not None:
-                self._rel[j] = _wrap(prop + self._hf * _wrap(meas - prop)) if have else meas
+                self._rel[j] = wrap_angle(prop + self._hf * wrap_angle(meas - prop)) if have else meas
                 self._rel_t[j] = t
             elif have:
-                self._rel[j] = _wrap(prop)
+                self._rel[j] = wrap_angle(prop)
         if self.is_leader:
             self.psi, self.hops = 0.0, 0
             return
@@ -639,7 +631,7 @@ class Lft(App):
         if best is None:
             self.psi, self.hops = None, _HOPS_NONE
         else:
-            self.psi, self.hops = _wrap(self._rel[best] + self._rx_psi[best]), best_h
+            self.psi, self.hops = wrap_angle(self._rel[best] + self._rx_psi[best]), best_h
 
     # ------------------------------------------------------------------------------ sensing
     def _beam_hits(self, obs: Observation, robots: list) -> list:
@@ -666,7 +658,7 @@ class Lft(App):
                     robot = True
                     break
             if not robot:
-                out.append((hx, hy, _wrap(a)))
+                out.append((hx, hy, wrap_angle(a)))
         return out
 
     # ------------------------------------------------------------------------------ 4. LFT
@@ -679,14 +671,14 @@ class Lft(App):
             return 0.0
         total = 0
         for b in range(k):
-            if abs(_wrap(_TWO_PI * b / k - centre)) <= half + 1e-9:
+            if abs(wrap_angle(_TWO_PI * b / k - centre)) <= half + 1e-9:
                 total += 1
         if not total:
             return 0.0
         body = self._body
         cnt = 0
         for hx, hy, a in hits:
-            if abs(_wrap(a - centre)) <= half + 1e-9 and math.hypot(hx, hy) - body < limit:
+            if abs(wrap_angle(a - centre)) <= half + 1e-9 and math.hypot(hx, hy) - body < limit:
                 cnt += 1
         return cnt / total
 
@@ -760,7 +752,7 @@ class Lft(App):
             uy *= self._v_max / mag
         mag = math.hypot(ux, uy)
         lam = max(0.0, 1.0 - mag / self._v_align)
-        return ux, uy / self._l + lam * self._kphi * _wrap(psi), ux, uy
+        return ux, uy / self._l + lam * self._kphi * wrap_angle(psi), ux, uy
 
     # ------------------------------------------------------------------------------ 7. leader
     def _leader_ref(self, obs: Observation) -> tuple[float, float, float, float]:

@@ -105,7 +105,7 @@ import math
 import operator
 import struct
 
-from ..app import App, Command, Observation, radio_items, register
+from ..app import App, Command, Observation, radio_items, register, wrap_angle
 from .lft import WaypointPath, merge_params, wedge_slots
 
 _TWO_PI = 2.0 * math.pi
@@ -115,13 +115,6 @@ _F_LEADER, _F_VALID, _F_PINNED = 1, 2, 4
 _ANG = 32767.0 / math.pi
 _CHOICES = {"omega_form": ("tanh", "sin"), "offset_frame": ("world", "leader"),
             "leader_position": ("rab", "radio"), "observer_init": ("first", "own")}
-
-
-def _wrap(a: float) -> float:
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
 
 
 def _i16(x: float) -> int:
@@ -396,7 +389,7 @@ class ObserverLf(App):
         x, y, th, v, w = self.est if self.est is not None else (0.0, 0.0, 0.0, 0.0, 0.0)
         x = x if abs(x) < 1e30 else 0.0
         y = y if abs(y) < 1e30 else 0.0
-        return _PACK.pack(_TAG, flags, x, y, _i16(_wrap(th) * _ANG), _i16(v * 1000.0),
+        return _PACK.pack(_TAG, flags, x, y, _i16(wrap_angle(th) * _ANG), _i16(v * 1000.0),
                           _i16(w * 1000.0), int(round(self._t_s * 1000.0)) & 0xFFFFFFFF)
 
     # ------------------------------------------------------------------------------ 2.
@@ -404,7 +397,7 @@ class ObserverLf(App):
     def _predict(q, dt: float):
         x, y, th, v, w = q
         mid = th + 0.5 * w * dt
-        return (x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), _wrap(th + w * dt), v, w)
+        return (x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), wrap_angle(th + w * dt), v, w)
 
     def _observe(self, pose, robots, seen_leader, t: float, dt: float) -> None:
         lid = self._lid
@@ -450,13 +443,13 @@ class ObserverLf(App):
         for q in nbrs:
             ex += xh - q[0]
             ey += yh - q[1]
-            eth += _wrap(thh - q[2])
+            eth += wrap_angle(thh - q[2])
             ev += vh - q[3]
             ew += wh - q[4]
         if lead is not None:
             ex += xh - lead[0]
             ey += yh - lead[1]
-            eth += _wrap(thh - lead[2])
+            eth += wrap_angle(thh - lead[2])
             ev += vh - lead[3]
             ew += wh - lead[4]
         deg = len(nbrs) + b
@@ -469,7 +462,7 @@ class ObserverLf(App):
         sw = self._sw
         nx = xh + dt * (vh * math.cos(thh) - kp * ex)
         ny = yh + dt * (vh * math.sin(thh) - kp * ey)
-        nth = _wrap(thh + dt * (wh - kth * eth))
+        nth = wrap_angle(thh + dt * (wh - kth * eth))
         nv = vh + dt * (-kv * ev - self._kvs * math.tanh(ev / sw))
         nw = wh + dt * (-kw * ew - self._kws * math.tanh(ew / sw))
         self.est = (nx, ny, nth, nv, nw)
@@ -582,7 +575,7 @@ class ObserverLf(App):
         c, s = math.cos(th), math.sin(th)
         x_e = c * ex_w + s * ey_w
         y_e = -s * ex_w + c * ey_w
-        th_e = _wrap(thh - th)
+        th_e = wrap_angle(thh - th)
         self.error = (x_e, y_e, th_e)
         v = vh * math.cos(th_e) + self._k1 * x_e
         w = wh + self._k2 * th_e + vh * y_e * omega_factor(th_e, self._form)

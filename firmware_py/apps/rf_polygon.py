@@ -197,7 +197,7 @@ import operator
 import struct
 
 from .. import formation
-from ..app import App, Command, Observation, radio_items, register
+from ..app import App, Command, Observation, radio_items, register, reverse_gear, wrap_angle
 from ..params import merge_params
 
 _TWO_PI = 2.0 * math.pi
@@ -206,18 +206,10 @@ _PACK_EV = struct.Struct("<fb")    # energy and chirality vote, 5 bytes
 _F32_MAX = 3.0e38                  # struct.pack("<f") raises OverflowError above float32 max
 _TINY = 1e-12
 
-_KIND_NONE, _KIND_ADJ, _KIND_DIAG, _KIND_SELF = 0, 1, 2, 3
+_KIND_NONE, _KIND_ADJ, _KIND_DIAG = formation.KIND_NONE, formation.KIND_ADJ, formation.KIND_DIAG
 MODE_FREE, MODE_OBSTACLE, MODE_COLLISION = "free", "obstacle", "collision"
 _CHOICES = {"heading_mode": ("vector", "angle_sum"), "speed_law": ("gradient", "energy"),
             "target_ref": ("front", "own"), "target_heading": ("own", "centroid")}
-
-
-def _wrap(a: float) -> float:
-    """Wrap an angle in rad to (-pi, pi]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
 
 
 @register
@@ -356,16 +348,7 @@ class RfPolygon(App):
             self._t_r0 = circ + float(p["target_standoff_margin_m"])
 
         # Per-id formation tables: edge kind and desired distance.
-        self._kind = [_KIND_NONE] * n
-        self._dist = [0.0] * n
-        for j in range(n):
-            if j == robot_id:
-                self._kind[j] = _KIND_SELF
-                continue
-            kind = formation.edge_kind(n, robot_id, j)
-            if kind is not None:
-                self._kind[j] = _KIND_ADJ if kind == formation.ADJACENT else _KIND_DIAG
-                self._dist[j] = formation.polygon_desired_distance(n, d, robot_id, j)
+        self._kind, self._dist = formation.neighbour_tables(n, robot_id, d)
         self._seen = [-1] * n                          # tick stamp: first reading of an id wins
         self._prev_id = (robot_id - 1) % n
         self._next_id = (robot_id + 1) % n
@@ -610,20 +593,15 @@ class RfPolygon(App):
             w = self._kick_omega
         elif norm > _TINY:
             if self._angle_sum:
-                dth = _wrap((math.atan2(ry, rx) if (rx or ry) else 0.0)
+                dth = wrap_angle((math.atan2(ry, rx) if (rx or ry) else 0.0)
                             + (math.atan2(obs_y, obs_x) if (obs_x or obs_y) else 0.0)
                             + (0.5 * tgt_phi if tgt_on else 0.0))   # seed eq. 61
             else:
                 dth = math.atan2(uy, ux)
             if self._reverse:
-                fwd = math.cos(dth)
-                if self._dir > 0 and fwd < -self._rev_thr:
-                    self._dir = -1
-                elif self._dir < 0 and fwd > self._rev_thr:
-                    self._dir = 1
+                self._dir, err = reverse_gear(self._dir, dth, self._rev_thr)
             else:
-                self._dir = 1
-            err = dth if self._dir > 0 else _wrap(dth - math.pi)
+                self._dir, err = 1, dth
             w = min(self._w_max, max(-self._w_max, self._k_turn * err))
             if norm < self._u_turn:
                 w *= norm / self._u_turn
