@@ -39,6 +39,7 @@ from firmware_py.apps.fish_school import FishSchool
 from hostsim.kinematics import integrate_diff_drive
 from hostsim.motors import AXIS_CLOSED_LOOP, WheelMotors
 from hostsim.spec import RobotSpec
+from tools import metrics as mt
 
 DT_S = 0.1
 PHYSICS_DT_S = 0.01         # hostsim's default physics_hz = 100
@@ -119,35 +120,13 @@ def pair_distances(xy: np.ndarray) -> np.ndarray:
 
 
 def lattice_quality(xy: np.ndarray, d: float) -> float:
-    dist = pair_distances(xy)[np.triu_indices(len(xy), 1)]
-    close = dist[dist < 1.3 * d]
-    if len(close) == 0:
-        return 0.0
-    return float(np.mean(np.abs(close - d) <= 0.1 * d))
-
-
-def group_labels(xy: np.ndarray, d: float) -> np.ndarray:
-    """Connected-component label per robot, robots linked when closer than 1.5 d."""
-    adj = pair_distances(xy) < 1.5 * d
-    n = len(xy)
-    label = -np.ones(n, dtype=int)
-    g = 0
-    for s in range(n):
-        if label[s] >= 0:
-            continue
-        stack = [s]
-        label[s] = g
-        while stack:
-            i = stack.pop()
-            for j in np.flatnonzero(adj[i] & (label < 0)):
-                label[j] = g
-                stack.append(j)
-        g += 1
-    return label
+    """tools.metrics' lattice quality, 0 when no pair is close enough to judge."""
+    return mt.lattice_quality(xy, d) or 0.0
 
 
 def groups(xy: np.ndarray, d: float) -> int:
-    return int(group_labels(xy, d).max() + 1) if len(xy) else 0
+    """tools.metrics' group count, robots linked when closer than 1.5 d."""
+    return mt.groups(xy, 1.5 * d)
 
 
 # ----------------------------------------------------------------------------- geometry

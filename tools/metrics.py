@@ -149,20 +149,28 @@ def _pair_distances(positions: np.ndarray) -> np.ndarray:
     return np.hypot(d[..., 0], d[..., 1])
 
 
-def lattice_quality(positions: np.ndarray, d_u: float) -> float | None:
+def lattice_links(positions: np.ndarray, d_u: float,
+                  r: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pairs lattice_quality judges at one instant: (i, j) of every pair closer than
+    1.3 d_u, and whether its distance is within 10 % of d_u. ``r``: the snapshot's (N, N)
+    distances, if already computed."""
+    if r is None:
+        r = _pair_distances(np.asarray(positions, dtype=float)[:, :2])
+    i, j = np.nonzero(np.triu(r < 1.3 * d_u, 1))
+    return i, j, np.abs(r[i, j] - d_u) <= 0.1 * d_u
+
+
+def lattice_quality(positions: np.ndarray, d_u: float, r: np.ndarray | None = None) -> float | None:
     """Of the pairs closer than 1.3 d_u, the fraction whose distance is within 10 % of d_u
     (a perfect triangle lattice scores 1: its next ring sits at 1.73 d_u). None with no pair."""
-    r = _pair_distances(np.asarray(positions, dtype=float)[:, :2])
-    iu = np.triu_indices(len(r), 1)
-    close = r[iu][r[iu] < 1.3 * d_u]
-    if not len(close):
-        return None
-    return float(np.mean(np.abs(close - d_u) <= 0.1 * d_u))
+    ok = lattice_links(positions, d_u, r)[2]
+    return float(np.mean(ok)) if len(ok) else None
 
 
-def groups(positions: np.ndarray, link_m: float) -> int:
+def groups(positions: np.ndarray, link_m: float, r: np.ndarray | None = None) -> int:
     """Connected components of the graph linking robots closer than ``link_m``."""
-    r = _pair_distances(np.asarray(positions, dtype=float)[:, :2])
+    if r is None:
+        r = _pair_distances(np.asarray(positions, dtype=float)[:, :2])
     n = len(r)
     parent = list(range(n))
 
@@ -174,10 +182,6 @@ def groups(positions: np.ndarray, link_m: float) -> int:
     for i, j in zip(*np.nonzero(np.triu(r < link_m, 1))):
         parent[find(int(i))] = find(int(j))
     return len({find(i) for i in range(n)})
-
-
-def groups_series(poses: np.ndarray, link_m: float) -> np.ndarray:
-    return np.array([groups(p, link_m) for p in poses])
 
 
 def goal_reached_time(t: np.ndarray, poses: np.ndarray, goal_xy: np.ndarray, radius_m: float = 1.0) -> float | None:
@@ -192,8 +196,12 @@ def goal_reached_time(t: np.ndarray, poses: np.ndarray, goal_xy: np.ndarray, rad
 def lattice_metrics(t: np.ndarray, poses: np.ndarray, d_u: float, goals_xy: list[np.ndarray] = ()) -> tuple[dict, dict]:
     """Seed 004's figures: lattice quality and groups at the end (and both over time), time
     the centroid reached each goal (``goals_xy``: per goal, (T, 2) positions)."""
-    quality = [lattice_quality(p, d_u) for p in poses]
-    series = {"groups": groups_series(poses, 1.5 * d_u),
+    quality, counts = [], []
+    for p in poses:                                   # one distance matrix per tick serves both
+        r = _pair_distances(np.asarray(p, dtype=float)[:, :2])
+        quality.append(lattice_quality(p, d_u, r))
+        counts.append(groups(p, 1.5 * d_u, r))
+    series = {"groups": np.array(counts),
               "lattice": np.array([np.nan if q is None else q for q in quality])}
     m = {"lattice_quality_final": lattice_quality(poses[-1], d_u),
          "groups_final": int(series["groups"][-1]), "groups_max": int(series["groups"].max())}

@@ -11,7 +11,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .metrics import CONVERGED_E_D
+from .metrics import CONVERGED_E_D, lattice_links
 
 Box = tuple[float, float, float, float]
 
@@ -140,11 +140,8 @@ def _draw_lattice(ax, t, poses, d_u, body_radius_m, obstacles, arena, offsets, g
     xy = poses[-1, :, :2]
     _draw_world(ax, obstacles, arena, offsets)
     _draw_goals(ax, [np.asarray(g, dtype=float).reshape(-1, 2)[-1:] for g in goals])
-    d = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
-    good = bad = 0
-    for i, j in zip(*np.nonzero(np.triu(d < 1.3 * d_u, 1))):
-        ok = abs(d[i, j] - d_u) <= 0.1 * d_u
-        good, bad = good + ok, bad + (not ok)
+    ii, jj, good = lattice_links(xy, d_u)
+    for i, j, ok in zip(ii, jj, good):
         ax.plot(xy[[i, j], 0], xy[[i, j], 1], color="tab:green" if ok else "tab:orange", lw=1.2, zorder=2)
     for x, y in xy:
         ax.add_patch(Circle((x, y), body_radius_m, fc="0.9", ec="0.2", lw=0.8, zorder=3))
@@ -152,7 +149,7 @@ def _draw_lattice(ax, t, poses, d_u, body_radius_m, obstacles, arena, offsets, g
     ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
     ax.set_ylim(xy[:, 1].min() - pad, xy[:, 1].max() + pad)
     ax.set_aspect("equal", adjustable="datalim")
-    q = f"{good / (good + bad):.2f}" if good + bad else "n/a"
+    q = f"{np.mean(good):.2f}" if len(good) else "n/a"
     ax.set_title(f"lattice at t = {t[-1]:.1f} s: quality {q} (green: within 10 % of d_u = {d_u:g} m)",
                  fontsize=9)
     ax.set_xlabel("x [m]")
