@@ -34,6 +34,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+import harness_util
+
 from firmware_py.app import Geometry, Neighbour, Observation
 from firmware_py.apps.fish_school import FishSchool
 from hostsim.kinematics import integrate_diff_drive
@@ -90,16 +92,7 @@ def wrap(a):
 def random_start(n: int, seed: int, box: tuple[float, float, float, float],
                  min_sep_m: float = 0.5) -> np.ndarray:
     """(n, 3) poses uniform in box (x0, y0, x1, y1), pairwise >= min_sep_m, uniform headings."""
-    gen = np.random.default_rng(seed)
-    pts: list[np.ndarray] = []
-    while len(pts) < n:
-        p = gen.uniform(box[:2], box[2:])
-        if all(np.hypot(*(p - q)) >= min_sep_m for q in pts):
-            pts.append(p)
-    poses = np.empty((n, 3))
-    poses[:, :2] = np.array(pts)
-    poses[:, 2] = gen.uniform(-np.pi, np.pi, size=n)
-    return poses
+    return harness_util.random_start(n, seed, box, min_sep_m)
 
 
 def lattice_block(n: int, origin: tuple[float, float], d: float, cols: int,

@@ -36,6 +36,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+import harness_util
+
 from firmware_py.app import App, Geometry, Neighbour, Observation
 
 DT_S = 0.1
@@ -61,16 +63,7 @@ def wrap(a):
 def random_start(n: int, seed: int, arena_m: float = 4.0, min_sep_m: float = 0.5) -> np.ndarray:
     """(n, 3) poses uniform in an arena_m square, pairwise separation >= min_sep_m, uniform
     headings (numpy Generator ``seed``, rejection sampling)."""
-    gen = np.random.default_rng(seed)
-    pts: list[np.ndarray] = []
-    while len(pts) < n:
-        p = gen.uniform(0.0, arena_m, size=2)
-        if all(np.hypot(*(p - q)) >= min_sep_m for q in pts):
-            pts.append(p)
-    poses = np.empty((n, 3))
-    poses[:, :2] = np.array(pts)
-    poses[:, 2] = gen.uniform(-np.pi, np.pi, size=n)
-    return poses
+    return harness_util.random_start(n, seed, (0.0, 0.0, arena_m, arena_m), min_sep_m)
 
 
 class Radio:

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+import harness_util
+
 from firmware_py.app import Geometry, Neighbour, Observation
 from firmware_py.apps.rf_polygon import RfPolygon
 from firmware_py.formation import polygon_desired_distance, polygon_edges, polygon_positions
@@ -52,16 +54,7 @@ def random_start(n: int, seed: int, arena_m: float = ARENA_M,
                  min_sep_m: float = MIN_SEP_M) -> np.ndarray:
     """(n, 3) poses uniform in the square with pairwise separation >= min_sep_m, uniform
     headings, from numpy Generator ``seed`` (rejection sampling, one robot at a time)."""
-    gen = np.random.default_rng(seed)
-    pts: list[np.ndarray] = []
-    while len(pts) < n:
-        p = gen.uniform(0.0, arena_m, size=2)
-        if all(np.hypot(*(p - q)) >= min_sep_m for q in pts):
-            pts.append(p)
-    poses = np.empty((n, 3))
-    poses[:, :2] = np.array(pts)
-    poses[:, 2] = gen.uniform(-np.pi, np.pi, size=n)
-    return poses
+    return harness_util.random_start(n, seed, (0.0, 0.0, arena_m, arena_m), min_sep_m)
 
 
 class PolygonMetrics:
