@@ -171,11 +171,12 @@ class World:
             raise ValueError(f"motions has {len(motions)} entries for {len(self.obstacles)} obstacles")
         self.motions: tuple[Motion | None, ...] = motions or (None,) * len(self.obstacles)
         self.moving = np.array([mo is not None for mo in self.motions], dtype=bool)
+        self._moving_k = [k for k, mo in enumerate(self.motions) if mo is not None]
         self.t_s = 0.0
         self._build_circles()
         self._build_polygons()
         self._build_ray_segments()
-        if self.moving.any():
+        if self._moving_k:
             self._base = (self._circ_c.copy(), self._pa.copy(), self._pb.copy(), self._poly_bbox.copy(),
                           [(a.copy(), b.copy()) for a, b in self._poly_edges])
             self.set_time(0.0)
@@ -185,15 +186,14 @@ class World:
     def offsets(self, t_s: float) -> np.ndarray:
         """(K, 2) m: each obstacle's displacement from its defined position at time t (0 if static)."""
         off = np.zeros((len(self.obstacles), 2))
-        for k, mo in enumerate(self.motions):
-            if mo is not None:
-                off[k] = mo.offset(t_s)
+        for k in self._moving_k:
+            off[k] = self.motions[k].offset(t_s)
         return off
 
     def set_time(self, t_s: float) -> None:
         """Place the moving obstacles where they are at simulated time t (no-op if none move)."""
         self.t_s = float(t_s)
-        if not self.moving.any():
+        if not self._moving_k:
             return
         off = self.offsets(t_s)
         circ_c, pa, pb, bbox, edges = self._base
