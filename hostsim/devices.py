@@ -58,6 +58,65 @@ def encode_proximity(ranges_m: np.ndarray) -> bytes:
     return rec.tobytes()
 
 
+def encode_rab_all(ids: np.ndarray, ranges_m: np.ndarray, bearings_rad: np.ndarray, counts: np.ndarray,
+                   anonymous: bool = False) -> tuple[bytes, list[int]]:
+    """``encode_rab`` for every robot at once. ids, ranges_m, bearings_rad (K,): all readings,
+    robot by robot; counts (N,): readings of each robot. Returns one byte string and (N + 1,)
+    offsets: robot i's frames are ``data[off[i]:off[i + 1]]``, byte for byte ``encode_rab``'s."""
+    counts = np.asarray(counts, dtype=np.int64)
+    if counts.size and counts.max() > 255:
+        raise ValueError("a range-and-bearing set holds at most 255 readings")
+    slots = np.maximum(counts, 1)                   # nobody seen: one frame with count 0
+    ends = np.cumsum(slots)
+    rec = np.zeros(int(ends[-1]) if len(ends) else 0, RAB_DTYPE)
+    rec["can_id"] = m.RabReading.CAN_ID
+    rec["dlc"] = m.RabReading.FMT.size
+    k = len(ids)
+    if k:
+        first = ends - slots                        # each robot's first slot
+        pos = np.arange(k) - np.repeat(np.cumsum(counts) - counts, counts)   # index within its set
+        at = np.repeat(first, counts) + pos
+        rec["robot_id"][at] = m.ANONYMOUS_ID if anonymous else ids
+        rec["range_mm"][at] = np.clip(np.rint(ranges_m * m.RANGE_SCALE), 0, 0xFFFF)
+        rec["bearing"][at] = np.clip(np.rint(bearings_rad * m.BEARING_SCALE), -32767, 32767)
+        rec["index"][at] = pos
+        rec["count"][at] = np.repeat(counts, counts)
+    off = [0]
+    off.extend((ends * RAB_DTYPE.itemsize).tolist())
+    return rec.tobytes(), off
+
+
+def encode_proximity_all(ranges_m: np.ndarray) -> tuple[bytes, int]:
+    """``encode_proximity`` for every robot: ranges_m (N, K). Returns one byte string and the
+    length of each robot's part (robot i's frames are ``data[i * size:(i + 1) * size]``)."""
+    n, k = ranges_m.shape
+    per = m.PROXIMITY_BEAMS_PER_FRAME
+    nf = -(-k // per)
+    rec = np.zeros((n, nf), PROX_DTYPE)
+    rec["can_id"] = m.PROXIMITY_BASE_ID + np.arange(nf)
+    rec["dlc"] = 2 * per
+    mm = np.zeros((n, nf * per))
+    mm[:, :k] = np.rint(ranges_m * 1000.0)
+    rec["beams"] = np.clip(mm, 0, 0xFFFF).reshape(n, nf, per)
+    return rec.tobytes(), nf * PROX_DTYPE.itemsize
+
+
+def _status_dtype(heartbeat: bool) -> np.dtype:
+    """One robot's motor-controller frames, laid out as the bundle carries them: per wheel the
+    encoder count, the encoder estimates and (when due) the heartbeat."""
+    fields = []
+    for w in range(len(m.WHEEL_NODES)):
+        fields += [(f"c_id{w}", "<u2"), (f"c_dlc{w}", "u1"), (f"count{w}", "<i4"), (f"in_cpr{w}", "<i4"),
+                   (f"e_id{w}", "<u2"), (f"e_dlc{w}", "u1"), (f"pos{w}", "<f4"), (f"vel{w}", "<f4")]
+        if heartbeat:
+            fields += [(f"h_id{w}", "<u2"), (f"h_dlc{w}", "u1"), (f"error{w}", "<u4"), (f"state{w}", "u1"),
+                       (f"result{w}", "u1"), (f"done{w}", "u1")]
+    return np.dtype(fields)
+
+
+_STATUS_DTYPES = {hb: _status_dtype(hb) for hb in (False, True)}
+
+
 class MotorBoard:
     """The two wheel controllers of every robot, on top of ``hostsim.motors.WheelMotors``."""
 
@@ -90,6 +149,33 @@ class MotorBoard:
                     frames.append(m.encode(m.Heartbeat(errors[i][w], states[i][w], 0, 0), node))
             out.append(pack(frames))
         return out
+
+    def status_all(self, heartbeat: bool, counts: np.ndarray | None = None) -> tuple[bytes, int] | None:
+        """``status_bundles`` for every robot as one byte string and the length of each robot's
+        part, byte for byte the same; None when a controller is dead (it sends nothing, so the
+        parts differ in length: use ``status_bundles``)."""
+        if self.dead.any():
+            return None
+        counts = self.motors.encoder_counts() if counts is None else counts
+        dt = _STATUS_DTYPES[bool(heartbeat)]
+        rec = np.zeros(len(counts), dt)
+        vel_rev_s = self.motors.velocity_rad_s / TWO_PI
+        for w, node in enumerate(m.WHEEL_NODES):
+            c = counts[:, w]
+            rec[f"c_id{w}"] = m.odrive_id(node, m.EncoderCount.CMD)
+            rec[f"c_dlc{w}"] = m.EncoderCount.FMT.size
+            rec[f"count{w}"] = c
+            rec[f"in_cpr{w}"] = c % self.cpr
+            rec[f"e_id{w}"] = m.odrive_id(node, m.EncoderEstimates.CMD)
+            rec[f"e_dlc{w}"] = m.EncoderEstimates.FMT.size
+            rec[f"pos{w}"] = c / self.cpr
+            rec[f"vel{w}"] = vel_rev_s[:, w]
+            if heartbeat:
+                rec[f"h_id{w}"] = m.odrive_id(node, m.Heartbeat.CMD)
+                rec[f"h_dlc{w}"] = m.Heartbeat.FMT.size
+                rec[f"error{w}"] = self.motors.axis_error[:, w]
+                rec[f"state{w}"] = self.motors.axis_state[:, w]
+        return rec.tobytes(), dt.itemsize
 
     def apply(self, i: int, node: int, msg: m.Message, t_s: float) -> None:
         w = node - m.ODRIVE_NODE_LEFT

@@ -55,3 +55,26 @@ def integrate_diff_drive(poses: np.ndarray, wheel_vel: np.ndarray, wheel_radius_
     out[:, 1] = p[:, 1] + chord * np.sin(mid)
     out[:, 2] = wrap_angle(p[:, 2] + dtheta)
     return out
+
+
+def diff_drive_steps(theta_rad: np.ndarray, wheel_vel: np.ndarray, wheel_radius_m: float,
+                     axle_m: float, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``integrate_diff_drive`` over S substeps at once, as increments.
+
+    theta_rad (N,) heading at the start; wheel_vel (S, N, 2) the wheel speeds of each substep.
+    Returns dx, dy (S, N) m, the displacement of each substep, and theta (S, N) rad, the heading
+    after each. Collisions move positions, never headings, so the headings and the displacements
+    do not depend on them: substep k moves a robot from wherever it was to there + (dx, dy)[k].
+    Bit for bit the arithmetic of ``integrate_diff_drive`` called S times (a test checks).
+    """
+    v, omega = body_twist(wheel_vel.reshape(-1, 2), wheel_radius_m, axle_m)
+    n_steps = len(wheel_vel)
+    dtheta = (omega * dt_s).reshape(n_steps, -1)
+    chord = v.reshape(n_steps, -1) * dt_s * np.sinc(dtheta / TWO_PI)
+    theta = np.empty_like(dtheta)
+    mid = np.empty_like(dtheta)
+    th = np.asarray(theta_rad, dtype=np.float64)
+    for k in range(n_steps):                 # the heading chain, wrapped each substep as there
+        np.add(th, 0.5 * dtheta[k], out=mid[k])
+        th = theta[k] = wrap_angle(th + dtheta[k])
+    return chord * np.cos(mid), chord * np.sin(mid), theta

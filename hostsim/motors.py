@@ -99,6 +99,57 @@ class WheelMotors:
         self._check_watchdog(t_s)
         self._integrate(dt_s)
 
+    def run(self, dt_s: float, times) -> np.ndarray:
+        """``step(dt_s, t)`` for each t in ``times`` (sim time at the end of each substep), in one
+        call; returns the wheel velocities after each substep, (S, N, 2) rad/s.
+
+        Bit for bit what the calls to ``step`` give (a test checks): when no watchdog expires
+        within the substeps, every axis follows a constant target, so only the velocity
+        recurrence runs per substep and the positions are accumulated at the end in the same
+        order of additions. Otherwise it calls ``step`` for each substep.
+        """
+        if dt_s < 0.0:
+            raise ValueError(f"dt_s must be >= 0, got {dt_s}")
+        n_steps = len(times)
+        out = np.empty((n_steps + 1,) + self.velocity_rad_s.shape)
+        out[0] = self.velocity_rad_s
+        closed = self.axis_state == AXIS_CLOSED_LOOP
+        if n_steps and (closed & (times[-1] - self.last_cmd_s > self.spec.watchdog_s)).any():
+            for k, t in enumerate(times):
+                self.step(dt_s, t)
+                out[k + 1] = self.velocity_rad_s
+            return out[1:]
+        spec = self.spec
+        target = np.where(closed, self.gain * self.setpoint_rad_s, 0.0)
+        tau = spec.motor_time_constant_s
+        alpha = -math.expm1(-dt_s / tau) if tau > 0.0 else 1.0
+        dv_max = spec.max_wheel_accel_rad_s2 * dt_s
+        vmax = spec.max_wheel_speed_rad_s
+        stopping = target == 0.0
+        stopping = stopping if stopping.any() else None
+        stuck = self.stuck if self.stuck.any() else None
+        dv = np.empty_like(target)
+        for k in range(n_steps):                 # _integrate's recurrence, clip as max then min
+            v_old, v_new = out[k], out[k + 1]
+            np.subtract(target, v_old, out=dv)
+            dv *= alpha
+            np.maximum(dv, -dv_max, out=dv)
+            np.minimum(dv, dv_max, out=dv)
+            np.add(v_old, dv, out=v_new)
+            np.maximum(v_new, -vmax, out=v_new)
+            np.minimum(v_new, vmax, out=v_new)
+            if stopping is not None:
+                v_new[stopping & (np.abs(v_new) < STOP_EPS_RAD_S)] = 0.0
+            if stuck is not None:
+                v_new[stuck] = 0.0
+        advance = 0.5 * (out[:-1] + out[1:]) * dt_s
+        if stuck is not None:
+            advance[:, stuck] = 0.0
+        advance[0] += self.position_rad            # position + a0 + a1 + ..., added in that order
+        self.position_rad[...] = np.add.accumulate(advance, axis=0)[-1]
+        self.velocity_rad_s[...] = out[-1]
+        return out[1:]
+
     def encoder_counts(self) -> np.ndarray:
         """Incremental encoder counts (N, 2) int64: floor(position / 2 pi * cpr), < 0 backwards."""
         counts = np.floor(self.position_rad / TWO_PI * self.spec.encoder_cpr)

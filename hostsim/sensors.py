@@ -84,10 +84,19 @@ class RangeBearingSensor:
         before bearing for each (a channel with zero noise draws nothing). Noisy ranges are
         clipped at 0 and bearings wrapped. Dead robots neither sense nor are sensed.
         """
+        ids, ranges, bearings, counts = self.read_flat(poses, world, rngs, alive)
+        ends = np.cumsum(counts)
+        starts = ends - counts
+        return [(ids[a:b], ranges[a:b], bearings[a:b]) for a, b in zip(starts.tolist(), ends.tolist())]
+
+    def read_flat(self, poses: np.ndarray, world: World, rngs: Sequence[np.random.Generator] | None,
+                  alive=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``read``'s readings of all robots in one piece: ids, ranges, bearings (K,), robot by
+        robot, and counts (N,), the number of readings of each robot."""
         p = np.asarray(poses, dtype=np.float64)
         n = len(p)
         if n == 0:
-            return []
+            return np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
         dx, dy, seen = _within(p, self.range_m, alive)
         if self.occlusion:
             seen = self._unoccluded(p, world, seen)
@@ -95,14 +104,10 @@ class RangeBearingSensor:
         ux, uy = dx[rows, cols], dy[rows, cols]
         ranges = np.hypot(ux, uy)
         bearings = np.arctan2(uy, ux) - p[rows, 2]
-        ends = np.cumsum(np.count_nonzero(seen, axis=1))
+        counts = np.count_nonzero(seen, axis=1)
         if self.range_noise_m > 0.0 or self.bearing_noise_rad > 0.0:
-            ranges, bearings = self._add_noise(ranges, bearings, ends, rngs)
-        bearings = wrap_angle(bearings)
-        ids = cols.astype(np.int64)
-        starts = ends - np.diff(ends, prepend=0)
-        return [(ids[a:b], ranges[a:b], bearings[a:b])
-                for a, b in zip(starts.tolist(), ends.tolist())]
+            ranges, bearings = self._add_noise(ranges, bearings, np.cumsum(counts), rngs)
+        return cols.astype(np.int64), ranges, wrap_angle(bearings), counts
 
     @staticmethod
     def _unoccluded(p: np.ndarray, world: World, seen: np.ndarray) -> np.ndarray:

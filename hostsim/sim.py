@@ -19,8 +19,9 @@ from bus.frames import pack
 from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
 from .faults import FaultPlan
-from .devices import HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_proximity, encode_rab
-from .kinematics import integrate_diff_drive
+from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_proximity_all, encode_rab,
+                      encode_rab_all)
+from .kinematics import diff_drive_steps, integrate_diff_drive
 from .motors import WheelMotors
 from .radio import RadioChannel
 from .sensors import ProximityRing, RangeBearingSensor
@@ -80,6 +81,7 @@ class Simulator:
         self.link_stats = {"motor": LinkStats("motor"), "sensor": LinkStats("sensor")}
         self.motor_links = [Link(motor_link, link_rng(seed, LINK_MOTOR, i), self.link_stats["motor"]) for i in range(n)]
         self.sensor_links = [Link(sensor_link, link_rng(seed, LINK_SENSOR, i), self.link_stats["sensor"]) for i in range(n)]
+        self._sensor_clean = sensor_link.is_clean   # no impairment: items pass the link at once
         self.counters = Counters()
         self.telemetry = np.full((n, 0), np.nan)   # latest value of each app telemetry channel (set_telemetry)
         self._last_heartbeat_s = -np.inf
@@ -87,39 +89,62 @@ class Simulator:
     # ------------------------------------------------------------------ sense
     def sense(self, tick: int) -> list[bytes]:
         """Every live robot's rx bundle for this tick, from one snapshot of the world."""
-        if self.faults is not None:
-            self.faults.update(self.t_s, self)
-        rab = self.rab.read(self.poses, self.world, self.rab_rngs, alive=self.alive)
-        if self.faults is not None:
-            rab = self.faults.rab(rab)
-        prox = self.prox.read(self.poses, self.world, self.spec.body_radius_m, self.prox_rngs)
+        faults = self.faults
+        if faults is not None:
+            faults.update(self.t_s, self)
+        n, t, alive = self.n, self.t_s, self.alive
+        if faults is None:
+            rab_data, rab_off = encode_rab_all(*self.rab.read_flat(self.poses, self.world, self.rab_rngs, alive=alive),
+                                               anonymous=self.anonymous_rab)
+            rab = [rab_data[rab_off[i]:rab_off[i + 1]] for i in range(n)]
+        else:
+            rab = [encode_rab(ids, ranges, bearings, self.anonymous_rab) for ids, ranges, bearings
+                   in faults.rab(self.rab.read(self.poses, self.world, self.rab_rngs, alive=alive))]
+        prox_data, prox_size = encode_proximity_all(
+            self.prox.read(self.poses, self.world, self.spec.body_radius_m, self.prox_rngs))
         radio = self._radio_frames()
         heartbeat = self.t_s - self._last_heartbeat_s >= HEARTBEAT_PERIOD_S - 1e-9
         if heartbeat:
             self._last_heartbeat_s = self.t_s
         clock = pack([m.encode(m.ClockTick(tick & 0xFFFFFFFF, int(round(self.t_s * 1000.0))))])
         counts = self.motors.encoder_counts()
-        if self.faults is not None:
-            counts = self.faults.encoder_counts(counts)
-        status = self.board.status_bundles(heartbeat, counts)
+        if faults is not None:
+            counts = faults.encoder_counts(counts)
+        flat = self.board.status_all(heartbeat, counts)
+        if flat is None:
+            status = self.board.status_bundles(heartbeat, counts)
+        else:
+            data, size = flat
+            status = [data[i * size:(i + 1) * size] for i in range(n)]
+        pose, goals = self.pose_noise is not None, bool(self.goals)
+        clean = self._sensor_clean
         bundles = []
-        t = self.t_s
-        for i in range(self.n):
-            if not self.alive[i]:
+        for i in range(n):
+            if not alive[i]:
                 bundles.append(b"")
                 continue
-            ids, ranges, bearings = rab[i]
-            link = self.sensor_links[i]      # each device's frames of this tick travel as one item
-            link.send(t, status[i])
-            link.send(t, encode_rab(ids, ranges, bearings, self.anonymous_rab))
-            link.send(t, encode_proximity(prox[i]))
-            if self.pose_noise is not None:
-                link.send(t, self._pose_frames(i))
-            if self.goals:
-                link.send(t, self._goal_frames(i))
+            # Each device's frames of this tick travel the robot's sensor link as one item;
             # CLOCK_TICK goes last: on a frame-by-frame transport it says "the tick's data is in".
-            bundles.append(b"".join((*link.poll(t), radio[i], clock)))
-        self.counters.bundles_out += int(self.alive.sum())
+            items = [status[i], rab[i], prox_data[i * prox_size:(i + 1) * prox_size]]
+            if pose:
+                items.append(self._pose_frames(i))
+            if goals:
+                items.append(self._goal_frames(i))
+            if not clean:
+                link = self.sensor_links[i]
+                for item in items:
+                    link.send(t, item)
+                items = link.poll(t)
+            items.append(radio[i])
+            items.append(clock)
+            bundles.append(b"".join(items))
+        live = int(alive.sum())
+        if clean and live:      # a clean link delivers every item at once: count them as its Link would
+            stats = self.link_stats["sensor"]
+            k = live * (3 + pose + goals)
+            stats.sent += k
+            stats.record_latency(0.0, k)
+        self.counters.bundles_out += live
         return bundles
 
     def goal_positions(self, t_s: float | None = None) -> np.ndarray:
@@ -209,11 +234,63 @@ class Simulator:
 
     # ------------------------------------------------------------------ physics
     def advance(self, duration_s: float) -> None:
-        """Integrate physics over ``duration_s`` in fixed substeps."""
+        """Integrate physics over ``duration_s`` in fixed substeps.
+
+        Each substep: moving obstacles placed, due motor frames applied, motors stepped, the
+        robots moved along their arcs, collisions resolved. Motors never depend on poses and
+        collisions never change headings, so without motor frames in flight (a delayed motor
+        link) the substeps are computed together: motors and arcs for all of them, then
+        ``World.first_touch`` finds the first substep at which collision resolution could act;
+        the substeps before it are free motion, that one is resolved as usual, and the search
+        goes on from there. Bit for bit the substep-by-substep result (golden hashes)."""
         steps = max(1, int(round(duration_s / self.physics_dt_s)))
         dt = duration_s / steps
-        spec = self.spec
         delayed = [i for i, link in enumerate(self.motor_links) if link.in_flight]
+        if delayed:
+            self._advance_stepwise(steps, dt, delayed)
+            return
+        times = []
+        t = self.t_s
+        for _ in range(steps):
+            t += dt
+            times.append(t)
+        spec = self.spec
+        vel = self.motors.run(dt, times)
+        dx, dy, theta = diff_drive_steps(self.poses[:, 2], vel, spec.wheel_radius_m, spec.axle_m, dt)
+        self._move(dx, dy, theta, times)
+        self.t_s = t
+
+    def _move(self, dx: np.ndarray, dy: np.ndarray, theta: np.ndarray, times: list[float]) -> None:
+        """Apply the substeps' displacements (S, N), resolving collisions where they may act."""
+        world, r = self.world, self.spec.body_radius_m
+        n_steps = len(times)
+        travel = np.hypot(dx, dy).sum(axis=0) if n_steps > 1 else np.hypot(dx[0], dy[0])
+        x, y = self.poses[:, 0], self.poses[:, 1]
+        k = 0
+        while k < n_steps:
+            xs = np.add.accumulate(np.concatenate([x[None], dx[k:]]), axis=0)[1:]    # free path
+            ys = np.add.accumulate(np.concatenate([y[None], dy[k:]]), axis=0)[1:]
+            j = world.first_touch(xs, ys, r, times[k:], travel)
+            if j is None:
+                self.collisions.update(())
+                x, y = xs[-1], ys[-1]
+                break
+            if j > 0:
+                self.collisions.update(())
+                x, y = xs[j - 1], ys[j - 1]
+            k += j
+            world.set_time(times[k])
+            poses = np.column_stack([x + dx[k], y + dy[k], theta[k]])
+            poses, contacts = world.resolve_collisions(poses, r)
+            self.collisions.update(contacts)
+            x, y = poses[:, 0], poses[:, 1]
+            k += 1
+        world.set_time(times[-1])
+        self.poses = np.column_stack([x, y, theta[-1]])
+
+    def _advance_stepwise(self, steps: int, dt: float, delayed: list[int]) -> None:
+        """One substep at a time (motor frames in flight land between substeps)."""
+        spec = self.spec
         for _ in range(steps):
             self.t_s += dt
             self.world.set_time(self.t_s)      # moving obstacles step with the physics

@@ -32,6 +32,8 @@ CANDIDATE_MARGIN_M = 0.02 # pairs and surfaces this close take part in the round
                           # into a near neighbour or wall is answered in the same sweep
 COINCIDENT_M = 1e-12      # centres closer than this have no usable direction between them
 RAY_EPS_M = 1e-9          # a hit this far behind a ray origin still counts (touching, at 0)
+TOUCH_M = CONTACT_SLOP_M + 1e-9   # first_touch: a gap below this may be acted on; the 1 nm guard
+                                  # covers rounding between its arithmetic and resolve_collisions'
 
 WALL_BOTTOM, WALL_RIGHT, WALL_TOP, WALL_LEFT = 0, 1, 2, 3
 _WALL_IDS = np.arange(4)
@@ -286,6 +288,100 @@ class World:
             self._static_pass(xy, r, np.flatnonzero(dirty), contacts)
         return out, sorted(contacts)
 
+    def first_touch(self, x: np.ndarray, y: np.ndarray, body_radius_m: float,
+                    times: Sequence[float], travel_m: np.ndarray) -> int | None:
+        """The first of M physics substeps at which ``resolve_collisions`` could act.
+
+        x, y: (M, N) robot centres in m at the end of each substep, before collisions are
+        resolved; times: (M,) sim time of each (moving obstacles are placed there); travel_m:
+        (N,) a bound on how far each robot moves from row 0 over the M rows. Returns the index
+        of the first row where a robot pair's gap or a robot's gap to an obstacle or wall is
+        below ``TOUCH_M``, or None. None guarantees that ``resolve_collisions`` returns every
+        row's poses unchanged with no contacts (it acts only on gaps below CONTACT_SLOP_M), so a
+        free run of substeps needs no call (hostsim.sim's fast path). Pairs and obstacles far
+        from each other at row 0, given the travel bound, are never looked at again.
+        """
+        m = len(x)
+        if m == 0 or x.shape[1] == 0:
+            return None
+        r = float(body_radius_m)
+        travel = np.asarray(travel_m, dtype=np.float64)
+        first = m
+        if self.arena is not None:
+            xmin, ymin, xmax, ymax = self.arena
+            lim = r + TOUCH_M
+            near = (x < xmin + lim) | (x > xmax - lim) | (y < ymin + lim) | (y > ymax - lim)
+            first = _first_row(near.any(axis=1), first)
+        first = self._first_pair_touch(x, y, r, travel, first)
+        if self.obstacles and first > 0:
+            off = None
+            if self._moving_k:
+                off = np.array([self.offsets(t) for t in times[:first]])      # (M', K, 2)
+            first = self._first_circle_touch(x, y, r, travel, off, first)
+            first = self._first_polygon_touch(x, y, r, travel, off, first)
+        return None if first == m else first
+
+    @staticmethod
+    def _first_pair_touch(x, y, r, travel, first) -> int:
+        """first_touch's robot pairs: candidates from row 0 and the travel bound, then exact rows."""
+        if x.shape[1] < 2 or first == 0:
+            return first
+        dx = x[0, None, :] - x[0, :, None]
+        dy = y[0, None, :] - y[0, :, None]
+        reach = 2.0 * r + TOUCH_M + travel[:, None] + travel[None, :]
+        i, j = np.nonzero(np.triu(dx * dx + dy * dy < reach * reach, k=1))
+        if len(i) == 0:
+            return first
+        ux = x[:first, j] - x[:first, i]
+        uy = y[:first, j] - y[:first, i]
+        return _first_row((np.sqrt(ux * ux + uy * uy) - 2.0 * r < TOUCH_M).any(axis=1), first)
+
+    def _first_circle_touch(self, x, y, r, travel, off, first) -> int:
+        if len(self._circ_r) == 0 or first == 0:
+            return first
+        base = self._base[0] if self._moving_k else self._circ_c       # (C, 2) at zero offset
+        if off is None:
+            cx = np.broadcast_to(base[None, :, 0], (first, len(base)))
+            cy = np.broadcast_to(base[None, :, 1], (first, len(base)))
+        else:
+            cx = base[None, :, 0] + off[:, self._circ_k, 0]            # (M', C)
+            cy = base[None, :, 1] + off[:, self._circ_k, 1]
+        swing = np.hypot(cx - cx[:1], cy - cy[:1]).max(axis=0)         # (C,) obstacle travel
+        dx = x[0, :, None] - cx[0, None, :]
+        dy = y[0, :, None] - cy[0, None, :]
+        gap0 = np.hypot(dx, dy) - self._circ_r[None, :] - r
+        a, c = np.nonzero(gap0 < TOUCH_M + travel[:, None] + swing[None, :])
+        if len(a) == 0:
+            return first
+        gx = x[:first, a] - cx[:, c]
+        gy = y[:first, a] - cy[:, c]
+        gap = np.hypot(gx, gy) - self._circ_r[c][None, :] - r
+        return _first_row((gap < TOUCH_M).any(axis=1), first)
+
+    def _first_polygon_touch(self, x, y, r, travel, off, first) -> int:
+        if len(self._poly_k) == 0 or first == 0:
+            return first
+        moving = self._moving_k and off is not None
+        bbox = self._base[3] if self._moving_k else self._poly_bbox    # (P, 4) at zero offset
+        po = off[:, self._poly_k, :] if moving else np.zeros((first, len(self._poly_k), 2))
+        swing = np.hypot(po[..., 0] - po[:1, :, 0], po[..., 1] - po[:1, :, 1]).max(axis=0)   # (P,)
+        # Row 0 candidates: robot inside a polygon's box grown by what robot and polygon can move.
+        grow = r + TOUCH_M + travel[:, None] + swing[None, :]            # (N, P)
+        rx = x[0, :, None] - po[0, None, :, 0]
+        ry = y[0, :, None] - po[0, None, :, 1]
+        inside = ((rx > bbox[None, :, 0] - grow) & (rx < bbox[None, :, 2] + grow)
+                  & (ry > bbox[None, :, 1] - grow) & (ry < bbox[None, :, 3] + grow))
+        for a, p in zip(*np.nonzero(inside)):
+            ea, eb = self._base[4][p] if self._moving_k else self._poly_edges[p]
+            px = (x[:first, a] - po[:, p, 0])[:, None]                  # (M', 1) against (S,)
+            py = (y[:first, a] - po[:, p, 1])[:, None]
+            d2 = _point_segment_dist2(px, py, ea[:, 0], ea[:, 1], eb[:, 0], eb[:, 1]).min(axis=1)
+            inner = (np.sum(_crossings(px, py, ea[:, 0], ea[:, 1], eb[:, 0], eb[:, 1]), axis=1) % 2) == 1
+            first = _first_row(inner | (np.sqrt(d2) - r < TOUCH_M), first)
+            if first == 0:
+                break
+        return first
+
     def _check_fits(self, r: float) -> None:
         if self.arena is not None:
             xmin, ymin, xmax, ymax = self.arena
@@ -503,6 +599,12 @@ class CollisionCounter:
         self.robot_obstacle += len(onsets) - n_robot
         self.total += len(onsets)
         return len(onsets)
+
+
+def _first_row(flags: np.ndarray, first: int) -> int:
+    """min(first, index of the first True among flags[:first])."""
+    hit = np.flatnonzero(flags[:first])
+    return int(hit[0]) if len(hit) else first
 
 
 def _robot_pairs(xy, reach, rows) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,170 @@
+"""The batched physics of a control tick (WheelMotors.run, kinematics.diff_drive_steps,
+World.first_touch, Simulator.advance's fast path) against the substep-by-substep code it
+replaces: bit for bit, on random states, including watchdog expiry, stuck wheels, contacts,
+walls, polygons and moving obstacles."""
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hostsim.kinematics import diff_drive_steps, integrate_diff_drive
+from hostsim.motion import Velocity, Waypoints
+from hostsim.motors import AXIS_CLOSED_LOOP, WheelMotors
+from hostsim.spec import RobotSpec
+from hostsim.world import CollisionCounter, Circle, Polygon, World
+
+SPEC = RobotSpec()
+R = SPEC.body_radius_m
+DT = 0.01
+SQUARE = Polygon(((1.0, 1.0), (2.0, 1.0), (2.0, 2.0), (1.0, 2.0)))
+
+
+def random_motors(rng, n, t0):
+    m = WheelMotors(n, SPEC)
+    for i in range(n):
+        for w in range(2):
+            if rng.random() < 0.85:
+                m.set_axis_state(i, w, AXIS_CLOSED_LOOP, t0 - rng.uniform(0.0, 0.3))
+            m.set_velocity(i, w, rng.uniform(-14.0, 14.0) * (rng.random() > 0.1), t0 - rng.uniform(0.0, 0.3))
+    m.velocity_rad_s[...] = rng.uniform(-12.0, 12.0, (n, 2)) * (rng.random((n, 2)) > 0.2)
+    m.position_rad[...] = rng.uniform(-50.0, 50.0, (n, 2))
+    m.stuck[...] = rng.random((n, 2)) < 0.05
+    m.gain[...] = np.where(rng.random((n, 2)) < 0.1, 0.5, 1.0)
+    return m
+
+
+def clone(m):
+    c = WheelMotors(m.n_robots, m.spec)
+    for name in ("setpoint_rad_s", "velocity_rad_s", "position_rad", "axis_state", "axis_error",
+                 "last_cmd_s", "gain", "stuck"):
+        getattr(c, name)[...] = getattr(m, name)
+    return c
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 12))
+def test_motors_run_is_step_by_step_bit_for_bit(seed, n):
+    rng = np.random.default_rng(seed)
+    t0 = rng.uniform(0.0, 100.0)
+    a = random_motors(rng, n, t0)
+    b = clone(a)
+    times, t = [], t0
+    for _ in range(10):
+        t += DT
+        times.append(t)
+    vel = a.run(DT, times)
+    for k, tk in enumerate(times):
+        b.step(DT, tk)
+        assert np.array_equal(vel[k], b.velocity_rad_s)
+    for name in ("velocity_rad_s", "position_rad", "axis_state", "axis_error", "setpoint_rad_s"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 10))
+def test_diff_drive_steps_are_integrate_diff_drive_bit_for_bit(seed, n):
+    rng = np.random.default_rng(seed)
+    poses = np.column_stack([rng.uniform(-5, 5, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    poses[0, 2] = np.pi                             # the wrap's edge
+    vel = rng.uniform(-12.5, 12.5, (10, n, 2)) * (rng.random((10, n, 2)) > 0.1)
+    dx, dy, theta = diff_drive_steps(poses[:, 2], vel, SPEC.wheel_radius_m, SPEC.axle_m, DT)
+    p = poses
+    x, y = poses[:, 0], poses[:, 1]
+    for k in range(10):
+        p = integrate_diff_drive(p, vel[k], SPEC.wheel_radius_m, SPEC.axle_m, DT)
+        x, y = x + dx[k], y + dy[k]
+        assert np.array_equal(p[:, 0], x) and np.array_equal(p[:, 1], y) and np.array_equal(p[:, 2], theta[k])
+
+
+def worlds():
+    moving = World([Circle((0.0, 0.6), 0.2), SQUARE], arena=(-3, -3, 3, 3),
+                   motions=[Velocity((0.4, -0.3)), Waypoints([[0.0, 0.0, 0.0], [50.0, -2.0, -1.0]], "bounce")])
+    return [World(), World(arena=(-2, -2, 2, 2)), World([Circle((0.5, 0.0), 0.3), SQUARE], arena=(-3, -3, 3, 3)),
+            moving]
+
+
+@pytest.mark.parametrize("world_index", range(4))
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 9))
+def test_first_touch_says_where_resolve_collisions_can_act(world_index, seed, n):
+    """Rows before first_touch's answer are left exactly as they are by resolve_collisions, with
+    no contacts; the row it names is one resolve_collisions acts on or the 1 nm guard band."""
+    world = worlds()[world_index]
+    rng = np.random.default_rng(seed)
+    t0 = rng.uniform(0.0, 20.0)
+    start = rng.uniform(-2.3, 2.3, (n, 2))
+    steps = rng.normal(0.0, 0.01, (10, n, 2))
+    xs = start[None, :, 0] + np.cumsum(steps[..., 0], axis=0)
+    ys = start[None, :, 1] + np.cumsum(steps[..., 1], axis=0)
+    times = [t0 + DT * (k + 1) for k in range(10)]
+    travel = np.hypot(steps[..., 0], steps[..., 1]).sum(axis=0)
+    first = world.first_touch(xs, ys, R, times, travel)
+    stop = 10 if first is None else first
+    for k in range(stop):
+        world.set_time(times[k])
+        p = np.column_stack([xs[k], ys[k], np.zeros(n)])
+        out, contacts = world.resolve_collisions(p, R)
+        assert np.array_equal(out, p) and contacts == []
+    if first is not None:
+        world.set_time(times[first])
+        p = np.column_stack([xs[first], ys[first], np.zeros(n)])
+        out, contacts = world.resolve_collisions(p, R)
+        assert contacts or not np.array_equal(out, p) or _min_gap(world, p) < 2e-6
+
+
+def _min_gap(world, p):
+    """Smallest gap (m) between robot bodies, or from a body to a wall or a circle (brute force)."""
+    gaps = [np.inf]
+    d = np.hypot(*(p[None, :, :2] - p[:, None, :2]).transpose(2, 0, 1)) - 2 * R
+    gaps.append(d[np.triu_indices(len(p), 1)].min(initial=np.inf))
+    if world.arena is not None:
+        xmin, ymin, xmax, ymax = world.arena
+        gaps.append(min((p[:, 0] - xmin).min(), (xmax - p[:, 0]).min(), (p[:, 1] - ymin).min(), (ymax - p[:, 1]).min()) - R)
+    off = world.offsets(world.t_s)
+    for k, ob in enumerate(world.obstacles):
+        if isinstance(ob, Circle):
+            c = np.add(ob.center, off[k])
+            gaps.append((np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) - ob.radius - R).min())
+        else:
+            gaps.append(-np.inf)                      # polygons: trust resolve_collisions' answer
+    return min(gaps)
+
+
+def test_collision_counter_sees_the_same_onsets_through_free_substeps():
+    c = CollisionCounter()
+    c.update([("robot", 0, 1)])
+    c.update(())
+    c.update([("robot", 0, 1)])
+    assert c.robot_robot == 2
+
+
+def test_whole_tick_encoders_are_the_per_robot_ones_byte_for_byte():
+    from hostsim.devices import MotorBoard, encode_proximity, encode_proximity_all, encode_rab, encode_rab_all
+    rng = np.random.default_rng(1)
+    n = 7
+    counts = rng.integers(0, 5, n)
+    counts[2] = 0
+    k = int(counts.sum())
+    ids, r, b = rng.integers(0, 100, k), rng.uniform(0, 80, k), rng.uniform(-3.2, 3.2, k)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    for anonymous in (False, True):
+        data, off = encode_rab_all(ids, r, b, counts, anonymous)
+        for i in range(n):
+            sl = slice(starts[i], starts[i + 1])
+            assert data[off[i]:off[i + 1]] == encode_rab(ids[sl], r[sl], b[sl], anonymous)
+    prox = rng.uniform(0, 2, (n, 14))
+    data, size = encode_proximity_all(prox)
+    assert all(data[i * size:(i + 1) * size] == encode_proximity(prox[i]) for i in range(n))
+    mot = WheelMotors(n, SPEC)
+    mot.velocity_rad_s[...] = rng.uniform(-12, 12, (n, 2))
+    mot.position_rad[...] = rng.uniform(-100, 100, (n, 2))
+    mot.axis_error[3, 1] = 0x01000000
+    mot.axis_state[2, 0] = AXIS_CLOSED_LOOP
+    board = MotorBoard(mot)
+    for heartbeat in (False, True):
+        data, size = board.status_all(heartbeat)
+        assert all(data[i * size:(i + 1) * size] == part for i, part in enumerate(board.status_bundles(heartbeat)))
+    board.dead[1, 0] = True
+    assert board.status_all(True) is None          # a dead controller's robot sends fewer frames
