@@ -110,8 +110,9 @@ class Bus:
         self.sent += 1
 
     def subscribe(self, topic: str, mode: str = FIFO, depth: int = 64) -> Subscription:
-        sub = Subscription(topic, mode, depth)
-        sub._undeclare = self._subscribe(self.key(topic), sub)
+        """Receive what is published on ``topic`` (wildcards allowed) with the given semantics.
+        ``recv`` returns None on timeout or after ``wake``; ``close`` undeclares."""
+        sub = self._open_subscription(self.key(topic), topic, mode, depth)
         self._subs.append(sub)
         return sub
 
@@ -150,6 +151,13 @@ class Bus:
     # ------------------------------------------------------------------ backend hooks
     def _publish(self, key: str, payload: bytes) -> None:
         raise NotImplementedError
+
+    def _open_subscription(self, key: str, topic: str, mode: str, depth: int) -> Subscription:
+        """A subscription object; by default a Python queue that ``_subscribe`` feeds (a backend
+        with its own receive queues returns its own object with the same methods)."""
+        sub = Subscription(topic, mode, depth)
+        sub._undeclare = self._subscribe(key, sub)
+        return sub
 
     def _subscribe(self, key: str, sub: Subscription) -> Callable[[], None]:
         raise NotImplementedError

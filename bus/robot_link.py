@@ -30,30 +30,39 @@ StopCallback = Callable[[str], None]
 class RobotLink:
     """The runtime's view of the bus. ``recv`` returns one batch (a list of frames, possibly
     empty if what arrived was corrupt) or None on timeout; malformed input is counted in
-    ``malformed`` and dropped."""
+    ``malformed`` and dropped. The lockstep loop waits in ``recv(recv_timeout_s)``: None blocks
+    until a batch arrives or ``wake`` is called (every way the run ends calls it)."""
     malformed = 0
+    recv_timeout_s: float | None = 0.2
 
     def open(self, on_stop: StopCallback) -> None: ...
     def wait_host(self, timeout_s: float) -> bool: return True
-    def recv(self, timeout_s: float) -> list[Frame] | None: ...
+    def recv(self, timeout_s: float | None) -> list[Frame] | None: ...
     def drain(self) -> list[Frame]: ...
     def send(self, frames: list[Frame]) -> None: ...
     def wake(self) -> None: ...
     def close(self) -> None: ...
 
 
+END_OF_RUN_BUNDLE = pack([m.encode(m.RunControl(m.RUN_END))])   # the host's last word on a robot's rx
+
+
 class BundleLink(RobotLink):
+    """On a pub/sub Bus: one bundle a tick each way on ``robot/K/{rx,tx}``. The run ends with a
+    bundle holding only RUN_CONTROL end (as on CAN), or when the host's liveliness token goes."""
+
+    recv_timeout_s = None
+
     def __init__(self, bus: Bus, robot_id: int) -> None:
         self.bus, self.robot_id = bus, robot_id
         self.host_seen = threading.Event()
         self.malformed = 0
-        self.rx = self.ctl = None
+        self.rx = None
         self._tx_topic = topics.robot_tx(robot_id)
 
     def open(self, on_stop: StopCallback) -> None:
         self._on_stop = on_stop
         self.rx = self.bus.subscribe(topics.robot_rx(self.robot_id), FIFO, depth=64)
-        self.ctl = self.bus.subscribe(topics.HOST_CONTROL, FIFO, depth=4)
 
         def on_host(_topic: str, alive: bool) -> None:
             if alive:
@@ -66,30 +75,28 @@ class BundleLink(RobotLink):
     def wait_host(self, timeout_s: float) -> bool:
         return self.host_seen.wait(timeout_s)
 
-    def _check_control(self) -> None:
-        item = self.ctl.try_recv()
-        while item is not None:
-            if item[1] == topics.END_OF_RUN:
-                self._on_stop("end of run")
-            item = self.ctl.try_recv()
-
-    def _frames(self, payload: bytes) -> list[Frame]:
+    def _frames(self, payload: bytes) -> list[Frame] | None:
+        if payload == END_OF_RUN_BUNDLE:
+            self._on_stop("end of run")
+            return None
         try:
             return unpack(payload)
         except m.MalformedFrame:
             self.malformed += 1
             return []
 
-    def recv(self, timeout_s: float) -> list[Frame] | None:
+    def recv(self, timeout_s: float | None) -> list[Frame] | None:
+        """One bundle's frames; None on timeout, on ``wake`` or at the end of the run
+        (``timeout_s`` None: block until one of those)."""
         item = self.rx.recv(timeout_s)
-        self._check_control()
         return None if item is None else self._frames(item[1])
 
     def drain(self) -> list[Frame]:
-        self._check_control()
         out: list[Frame] = []
         for _topic, payload in self.rx.drain():
-            out += self._frames(payload)
+            frames = self._frames(payload)
+            if frames:
+                out += frames
         return out
 
     def send(self, frames: list[Frame]) -> None:

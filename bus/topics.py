@@ -20,9 +20,6 @@ def robot_alive(robot_id: int) -> str:
 
 ALL_ROBOTS_ALIVE = "alive/robot/*"
 HOST_ALIVE = "alive/host"
-HOST_CONTROL = "host/ctl"          # FIFO: b"end" closes the run
-
-END_OF_RUN = b"end"
 
 
 def robot_id_of(topic: str) -> int:

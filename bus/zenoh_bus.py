@@ -4,22 +4,33 @@ The launcher opens the session in ``router`` mode, listening on loopback only; r
 ``client`` sessions that connect to it. Multicast and gossip scouting are off in every config
 (a product rule: shoal never uses multicast), ``scouting/delay`` is 0 (its 500 ms default makes
 every open slow), and the link lease is short so a hung robot is noticed within about a second.
+The unicast transport runs in zenoh's low-latency mode (no batching, no QoS lanes: shoal sends
+one message a tick each way and uses no priorities); docs/benchmarks.md has what each option
+measured.
 
-Every subscription is a callback that hands the payload to a ``Subscription`` queue (python-side,
-so a control loop can wait with a timeout and still handle signals); ``close()`` undeclares all of
-them before closing the session, because an open callback subscriber hangs the interpreter at exit.
+Subscriptions use zenoh's handler channels: samples wait in zenoh's own queue until the owner's
+thread takes them (``recv``/``try_recv``), so no Python callback thread and no second queue sit
+between the socket and the control loop. A channel has no timed receive: ``wake`` puts an empty
+sample on the subscription's own key, delivered inside this session only, and a timed ``recv``
+asks the bus's alarm thread to do that at its deadline. A FIFO channel that is full holds
+zenoh's delivery back (back-pressure) rather than dropping. Liveliness and other rare events stay
+callbacks; ``close()`` undeclares everything before closing the session, because an open
+callback subscriber hangs the interpreter at exit.
 """
 from __future__ import annotations
 
 import json
 import socket
+import threading
+import time
 from typing import Callable
 
 import zenoh
 
-from .base import Bus, Subscription, TokenCallback
+from .base import LATEST, Bus, Subscription, TokenCallback
 
 DEFAULT_LEASE_MS = 1000
+_LOCAL = zenoh.Locality.SESSION_LOCAL
 
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
@@ -38,11 +49,136 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS) -> z
     conf.insert_json5("scouting/gossip/enabled", "false")
     conf.insert_json5("scouting/delay", "0")
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    conf.insert_json5("transport/unicast/lowlatency", "true")     # needs QoS off
+    conf.insert_json5("transport/unicast/qos/enabled", "false")
     where = "listen/endpoints" if mode == "router" else "connect/endpoints"
     conf.insert_json5(where, json.dumps([endpoint]))
     if mode != "router":
         conf.insert_json5("listen/endpoints", "[]")   # a client listens on nothing
     return conf
+
+
+class _Alarm:
+    """Wakes channel subscriptions blocked in ``recv`` at their deadline (one thread a bus,
+    started on first use). Arming again with a later deadline, as a lockstep host does every
+    tick, never wakes the thread: it finds the new deadline when the old one comes due."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._armed: dict["ChannelSubscription", tuple[float, int]] = {}
+        self._next = float("inf")            # when the thread will look next
+        self._closed = False
+        self._thread: threading.Thread | None = None
+
+    def arm(self, sub: "ChannelSubscription", at: float, generation: int) -> None:
+        with self._cond:
+            self._armed[sub] = (at, generation)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="shoal-alarm", daemon=True)
+                self._thread.start()
+            elif at < self._next:
+                self._cond.notify()
+
+    def _run(self) -> None:
+        with self._cond:
+            while not self._closed:
+                now = time.monotonic()
+                due = [(sub, gen) for sub, (at, gen) in self._armed.items() if at <= now]
+                for sub, gen in due:
+                    del self._armed[sub]
+                    if sub.generation == gen and sub.waiting:
+                        sub.wake()
+                self._next = min((at for at, _ in self._armed.values()), default=float("inf"))
+                self._cond.wait(None if self._next == float("inf") else self._next - now)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+
+
+class ChannelSubscription(Subscription):
+    """A subscription over a zenoh handler channel (FIFO of ``depth``, or a ring of one for
+    latest-wins); same methods as ``base.Subscription``. ``received`` counts samples taken;
+    the overflow counters stay 0 (a full FIFO channel back-pressures; a ring drops unread)."""
+
+    def __init__(self, bus: "ZenohBus", key: str, topic: str, mode: str, depth: int) -> None:
+        super().__init__(topic, mode, depth)
+        handler = zenoh.handlers.RingChannel(1) if mode == LATEST else zenoh.handlers.FifoChannel(self.depth)
+        self._bus = bus
+        self._sub = bus.session.declare_subscriber(key, handler)
+        # Where wake() puts its empty sample: the key itself, or a concrete key under a wildcard.
+        self._wake_key = key.replace("**", "wake").replace("*", "wake")
+        self._strip = len(bus.prefix)
+        self.generation = 0
+        self.waiting = False
+
+    def _take(self, sample) -> tuple[str, bytes] | None:
+        payload = sample.payload.to_bytes()
+        key = str(sample.key_expr)
+        if not payload and key == self._wake_key:
+            return None
+        self.received += 1
+        return key[self._strip:], payload
+
+    def recv(self, timeout: float | None = None) -> tuple[str, bytes] | None:
+        """Next message as ``(topic, payload)``; None on ``wake``, at ``timeout`` or once closed."""
+        if self.closed:
+            return None
+        sample = self._sub.try_recv()
+        if sample is None:
+            if timeout is not None and timeout <= 0:
+                return None
+            self.generation += 1
+            if timeout is not None:
+                self._bus.alarm.arm(self, time.monotonic() + timeout, self.generation)
+            self.waiting = True
+            try:
+                sample = self._sub.recv()
+            except zenoh.ZError:           # the subscriber or session closed under us
+                return None
+            finally:
+                self.waiting = False
+        return self._take(sample)
+
+    def try_recv(self) -> tuple[str, bytes] | None:
+        while not self.closed:
+            sample = self._sub.try_recv()
+            if sample is None:
+                return None
+            item = self._take(sample)
+            if item is not None:
+                return item
+        return None
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out = []
+        while not self.closed:
+            sample = self._sub.try_recv()
+            if sample is None:
+                break
+            item = self._take(sample)
+            if item is not None:
+                out.append(item)
+        return out
+
+    def wake(self) -> None:
+        """Make a blocked (or the next) ``recv`` return None; safe from any thread or a signal handler."""
+        if not self.closed:
+            try:
+                self._bus.session.put(self._wake_key, b"", allowed_destination=_LOCAL)
+            except zenoh.ZError:
+                pass
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.wake()
+        self.closed = True
+        try:
+            self._sub.undeclare()
+        except zenoh.ZError:
+            pass
 
 
 class ZenohBus(Bus):
@@ -55,6 +191,7 @@ class ZenohBus(Bus):
         self.endpoint = endpoint
         self.session = zenoh.open(make_config(mode, endpoint, lease_ms))
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self.alarm = _Alarm()
 
     def _publish(self, key: str, payload: bytes) -> None:
         pub = self._publishers.get(key)
@@ -63,13 +200,8 @@ class ZenohBus(Bus):
             self._publishers[key] = pub
         pub.put(payload)
 
-    def _subscribe(self, key: str, sub: Subscription) -> Callable[[], None]:
-        topic_of = self.topic
-
-        def on_sample(sample: zenoh.Sample) -> None:
-            sub._deliver(topic_of(str(sample.key_expr)), sample.payload.to_bytes())
-
-        return self.session.declare_subscriber(key, on_sample).undeclare
+    def _open_subscription(self, key: str, topic: str, mode: str, depth: int) -> Subscription:
+        return ChannelSubscription(self, key, topic, mode, depth)
 
     def _declare_token(self, key: str) -> Callable[[], None]:
         return self.session.liveliness().declare_token(key).undeclare
@@ -83,6 +215,7 @@ class ZenohBus(Bus):
         return self.session.liveliness().declare_subscriber(key, on_sample, history=True).undeclare
 
     def _close(self) -> None:
+        self.alarm.close()
         for pub in self._publishers.values():
             try:
                 pub.undeclare()

@@ -26,7 +26,6 @@ from .app import App, Command, Geometry, Observation
 from .drivers import ClockDriver, GoalDriver, PoseDriver, ProximityDriver, RabDriver, RadioDriver, WheelDriver
 
 _RAB_ID, _RAB_SIZE, _RAB_UNPACK = m.RabReading.CAN_ID, m.RabReading.FMT.size, m.RabReading.FMT.unpack
-RECV_POLL_S = 0.2        # how often a lockstep robot that waits for a tick re-checks its stop flags
 HOST_JOIN_TIMEOUT_S = 30.0
 
 
@@ -179,7 +178,7 @@ class Runtime:
     def _run_lockstep(self) -> None:
         link = self.link
         while not self._stop.is_set():
-            frames = link.recv(RECV_POLL_S)
+            frames = link.recv(link.recv_timeout_s)      # a stop wakes it (stop -> link.wake)
             if not frames:
                 continue
             self.clock.fresh = False

@@ -20,6 +20,7 @@ from bus import messages as m
 from bus import topics
 from bus.base import FIFO, Bus
 from bus.frames import pack, unpack
+from bus.robot_link import END_OF_RUN_BUNDLE
 
 RobotCallback = Callable[[int, bool], None]     # (robot id, alive)
 _WAKE = (-1, b"")
@@ -40,9 +41,11 @@ class BundleTransport(HostTransport):
     def __init__(self, bus: Bus) -> None:
         self.bus = bus
         self.sub = None
+        self.n = 0
         self.bad_topics = 0
 
     def start(self, n: int, on_robot: RobotCallback) -> None:
+        self.n = n
         self.sub = self.bus.subscribe(topics.ALL_ROBOT_TX, FIFO, depth=max(256, 16 * n))
 
         def on_token(topic: str, alive: bool) -> None:
@@ -75,7 +78,8 @@ class BundleTransport(HostTransport):
             self.sub.wake()
 
     def end_of_run(self) -> None:
-        self.bus.publish(topics.HOST_CONTROL, topics.END_OF_RUN)
+        for rid in range(self.n):
+            self.bus.publish(topics.robot_rx(rid), END_OF_RUN_BUNDLE)
 
 
 def channel_name(rid: int) -> str:

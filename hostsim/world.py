@@ -707,6 +707,9 @@ def _ray_segments(o, d, a, b) -> np.ndarray:
     return np.min(np.where(hit, np.maximum(t, 0.0), np.inf), axis=1)
 
 
+_RAY_CIRCLES_DIRECT = 4096   # ray-circle pairs up to which _ray_circles tests every pair
+
+
 def _ray_circles(o, d, centres, radii, max_range) -> np.ndarray:
     """Nearest entry distance (M,) of rays o + t*d (o, d: (M, 2)) into circles (K,), inf if none.
 
@@ -715,6 +718,18 @@ def _ray_circles(o, d, centres, radii, max_range) -> np.ndarray:
     """
     best = np.full(len(o), np.inf)
     reach = max_range + float(radii.max())
+    if len(o) * len(centres) <= _RAY_CIRCLES_DIRECT:
+        # Few pairs: test them all. Circles the band below would skip lie farther than
+        # max_range, so they cannot change what the caller keeps (it caps at max_range).
+        fx = o[:, None, 0] - centres[None, :, 0]
+        fy = o[:, None, 1] - centres[None, :, 1]
+        b = fx * d[:, 0, None] + fy * d[:, 1, None]
+        c = fx * fx + fy * fy - radii[None, :] ** 2
+        disc = b * b - c
+        root = np.sqrt(np.maximum(disc, 0.0))
+        t = c / np.where(b < 0.0, root - b, 1.0)
+        hit = (b < 0.0) & (disc >= 0.0) & (t >= -RAY_EPS_M)
+        return np.where(hit, np.maximum(t, 0.0), np.inf).min(axis=1, initial=np.inf)
     order = np.argsort(centres[:, 0], kind="stable")
     lo = np.searchsorted(centres[order, 0], o[:, 0] - reach, side="left")
     hi = np.searchsorted(centres[order, 0], o[:, 0] + reach, side="right")

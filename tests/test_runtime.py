@@ -15,7 +15,7 @@ from bus import messages as m
 from bus import topics
 from bus.frames import pack, unpack
 from bus.local import LocalBus, LocalHub
-from bus.robot_link import BundleLink
+from bus.robot_link import END_OF_RUN_BUNDLE, BundleLink
 from bus.zenoh_bus import ZenohBus, free_tcp_endpoint
 from conftest import wait_until
 from firmware_py.app import App, Command, Geometry
@@ -54,7 +54,7 @@ def lockstep_robot():
     th.start()
     assert wait_until(lambda: rt.link.rx is not None, 5)
     yield host, answers, rt, app
-    host.publish(topics.HOST_CONTROL, topics.END_OF_RUN)
+    host.publish(topics.robot_rx(0), END_OF_RUN_BUNDLE)
     th.join(5)
     assert not th.is_alive()
 
@@ -128,7 +128,7 @@ def test_firmware_exits_within_2s(how):
         elif how == "sigint":
             p.send_signal(signal.SIGINT)
         elif how == "end-of-run":
-            bus.publish(topics.HOST_CONTROL, topics.END_OF_RUN)
+            bus.publish(topics.robot_rx(0), END_OF_RUN_BUNDLE)
         else:
             bus.close()
         out, _ = p.communicate(timeout=10)

@@ -19,8 +19,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from bus import FIFO, topics
+from bus import topics
+from bus.robot_link import END_OF_RUN_BUNDLE
 from bus.zenoh_bus import ZenohBus, free_tcp_endpoint
+from hostsim.transport import BundleTransport
 
 
 def _wait(pred, timeout: float) -> bool:
@@ -33,13 +35,16 @@ def _wait(pred, timeout: float) -> bool:
 
 
 def floor_ticks_per_s(n: int, ticks: int) -> float:
+    """Robot-ticks/s of a lockstep over ``n`` echo robots: the host's own transport
+    (``BundleTransport`` on the launcher's router session) publishes each a bundle of the size
+    an n-robot tick has and waits for all answers; nothing is simulated or computed."""
     run_id = "b" + secrets.token_hex(5)
     endpoint = free_tcp_endpoint()
     payload = bytes(11 * (n - 1) + 60)          # a tick bundle of an N-robot swarm that all see each other
     with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
         joined = set()
-        bus.watch_tokens(topics.ALL_ROBOTS_ALIVE, lambda t, alive: alive and joined.add(t))
-        sub = bus.subscribe(topics.ALL_ROBOT_TX, FIFO, depth=16 * n)
+        transport = BundleTransport(bus)
+        transport.start(n, lambda rid, alive: alive and joined.add(rid))
         procs = [subprocess.Popen([sys.executable, "-m", "tools.bench_echo", "--robot-id", str(i),
                                    "--run-id", run_id, "--connect", endpoint]) for i in range(n)]
         try:
@@ -51,13 +56,13 @@ def floor_ticks_per_s(n: int, ticks: int) -> float:
                 if k == 5:
                     t0 = time.perf_counter()            # 5 warm-up ticks
                 for i in range(n):
-                    bus.publish(topics.robot_rx(i), payload)
+                    transport.send(i, payload)
                 for _ in range(n):
-                    if sub.recv(5.0) is None:
+                    if transport.recv(5.0) is None:
                         raise RuntimeError("an echo robot did not answer within 5 s")
             return ticks * n / (time.perf_counter() - t0)
         finally:
-            bus.publish(topics.HOST_CONTROL, topics.END_OF_RUN)
+            transport.end_of_run()
             for p in procs:
                 try:
                     p.wait(5)
@@ -102,7 +107,7 @@ def robot_process_figures(samples: int = 5) -> tuple[float, float]:
                 status = Path(f"/proc/{p.pid}/status").read_text()
                 rss.append(int(status.split("VmRSS:")[1].split()[0]) / 1024.0)
             finally:
-                bus.publish(topics.HOST_CONTROL, topics.END_OF_RUN)
+                bus.publish(topics.robot_rx(0), END_OF_RUN_BUNDLE)
                 try:
                     p.wait(5)
                 except subprocess.TimeoutExpired:

@@ -1,9 +1,9 @@
 """The bare floor of the transport: a robot process that does nothing but answer each tick.
 
-``python -m tools.bench_echo --robot-id K --run-id R --connect EP`` subscribes to its rx topic
-and answers every bundle with a fixed tx bundle of a real robot's size, through the same Bus
-backend the firmware uses. ``shoal bench`` measures the lockstep loop over these to get the
-floor the real lockstep is compared with.
+``python -m tools.bench_echo --robot-id K --run-id R --connect EP`` opens the robot's link the
+way the firmware does (``bus.robot_link.BundleLink`` on the same zenoh configuration) and
+answers every bundle with a fixed tx bundle of a real robot's size. ``shoal bench`` measures the
+lockstep loop over these to get the floor the real lockstep is compared with.
 """
 from __future__ import annotations
 
@@ -12,11 +12,11 @@ import signal
 import sys
 
 from bus import messages as m
-from bus import open_bus, topics
-from bus.frames import pack
+from bus import open_bus
+from bus.robot_link import BundleLink
 
-TX = pack([m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
-           m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(0, 0, 0))])
+TX = [m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
+      m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(0, 0, 0))]
 
 
 def main() -> int:
@@ -26,15 +26,19 @@ def main() -> int:
     p.add_argument("--connect", required=True)
     a = p.parse_args()
     stop = []
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    with open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect) as bus:
-        rx = bus.subscribe(topics.robot_rx(a.robot_id))
-        ctl = bus.subscribe(topics.HOST_CONTROL)
-        bus.declare_token(topics.robot_alive(a.robot_id))
-        tx = topics.robot_tx(a.robot_id)
-        while not stop and ctl.try_recv() is None:
-            if rx.recv(0.2) is not None:
-                bus.publish(tx, TX)
+    link = BundleLink(open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect), a.robot_id)
+
+    def on_stop(_reason: str) -> None:
+        stop.append(1)
+        link.wake()
+    signal.signal(signal.SIGTERM, lambda *_: on_stop("SIGTERM"))
+    try:
+        link.open(on_stop)
+        while not stop:
+            if link.recv(link.recv_timeout_s):
+                link.send(TX)
+    finally:
+        link.close()
     return 0
 
 
