@@ -9,6 +9,7 @@ seed and the robot id, so a lockstep run is bit-identical for the same seed.
 from __future__ import annotations
 
 import math
+from operator import itemgetter
 
 from dataclasses import dataclass
 
@@ -30,6 +31,9 @@ from .world import CollisionCounter, World
 
 STREAM_RAB, STREAM_PROX, STREAM_START, STREAM_POSE = 1, 2, 3, 4
 LINK_MOTOR, LINK_SENSOR = 1, 2      # link classes inside a robot, for their RNG streams
+
+
+_first = itemgetter(0)
 
 
 def robot_rngs(seed: int, n: int, stream: int) -> list[np.random.Generator]:
@@ -82,6 +86,8 @@ class Simulator:
         self.motor_links = [Link(motor_link, link_rng(seed, LINK_MOTOR, i), self.link_stats["motor"]) for i in range(n)]
         self.sensor_links = [Link(sensor_link, link_rng(seed, LINK_SENSOR, i), self.link_stats["sensor"]) for i in range(n)]
         self._sensor_clean = sensor_link.is_clean   # no impairment: items pass the link at once
+        self._motor_clean = motor_link.is_clean
+        self._outbox: list[tuple[int, bytes]] = []  # radio packets handed over, not yet on air
         self.counters = Counters()
         self.telemetry = np.full((n, 0), np.nan)   # latest value of each app telemetry channel (set_telemetry)
         self._last_heartbeat_s = -np.inf
@@ -89,6 +95,7 @@ class Simulator:
     # ------------------------------------------------------------------ sense
     def sense(self, tick: int) -> list[bytes]:
         """Every live robot's rx bundle for this tick, from one snapshot of the world."""
+        self.flush_radio()
         faults = self.faults
         if faults is not None:
             faults.update(self.t_s, self)
@@ -201,7 +208,9 @@ class Simulator:
     # ------------------------------------------------------------------ robots' answers
     def apply(self, i: int, payload: bytes, expect_tick: int | None = None) -> bool:
         """Apply robot i's tx bundle. In lockstep (``expect_tick`` given) a bundle whose TICK_DONE
-        is for another tick is stale: it is not applied and False is returned."""
+        is for another tick is stale: it is not applied and False is returned. Radio packets
+        go on air at the next ``sense`` or ``advance`` (``flush_radio``), all of a tick's
+        together: the poses have not moved in between, so that is when they were sent."""
         self.counters.bundles_in += 1
         msgs, bad = decode_tx(payload)
         self.counters.malformed += bad
@@ -210,22 +219,52 @@ class Simulator:
             if ticks != [expect_tick & 0xFFFFFFFF]:
                 self.counters.stale += 1
                 return False
-        motor = self.motor_links[i]
+        motor = None if self._motor_clean else self.motor_links[i]
+        wheels = 0
         for node, msg in msgs:
             if node in m.WHEEL_NODES:
-                motor.send(self.t_s, (node, msg))
+                if motor is None:                    # a clean link delivers at once, in order
+                    self.board.apply(i, node, msg, self.t_s)
+                    wheels += 1
+                else:
+                    motor.send(self.t_s, (node, msg))
             elif isinstance(msg, m.RadioTx):
                 payload = self._tx_reassembly.feed(i, msg.frag, msg.payload)
                 if payload is not None:              # the radio module sends whole packets
                     self.counters.radio_broadcasts += 1
-                    self.radio.broadcast(self.t_s, i, payload, self.poses, self.world, self.alive)
+                    self._outbox.append((i, payload))
             elif isinstance(msg, m.Telemetry):
                 if msg.index < self.telemetry.shape[1]:
                     self.telemetry[i, msg.index] = msg.value
             elif not isinstance(msg, m.TickDone):
                 self.counters.malformed += 1   # decodable, but not a frame a robot sends
-        self._apply_motor_frames(i)
+        if motor is None:
+            if wheels:
+                stats = self.link_stats["motor"]
+                stats.sent += wheels
+                stats.record_latency(0.0, wheels)
+        else:
+            self._apply_motor_frames(i)
         return True
+
+    def flush_radio(self) -> None:
+        """Put the packets robots handed their radio modules since the last call on air, in
+        ascending robot id (each robot's in the order it sent them): the channel's outcome
+        does not depend on the order robots answered in."""
+        box = self._outbox
+        if not box:
+            return
+        self._outbox = []
+        box.sort(key=_first)                         # stable: a robot's packets keep their order
+        srcs = [src for src, _ in box]
+        if len(set(srcs)) == len(srcs):
+            payloads: list[bytes | None] = [None] * self.n
+            for src, payload in box:
+                payloads[src] = payload
+            self.radio.broadcast_many(self.t_s, payloads, self.poses, self.world, self.alive)
+        else:
+            for src, payload in box:
+                self.radio.broadcast(self.t_s, src, payload, self.poses, self.world, self.alive)
 
     def _apply_motor_frames(self, i: int) -> None:
         """Hand robot i's motor frames that have crossed its motor link to the controllers."""
@@ -243,9 +282,10 @@ class Simulator:
         ``World.first_touch`` finds the first substep at which collision resolution could act;
         the substeps before it are free motion, that one is resolved as usual, and the search
         goes on from there. Bit for bit the substep-by-substep result (golden hashes)."""
+        self.flush_radio()
         steps = max(1, int(round(duration_s / self.physics_dt_s)))
         dt = duration_s / steps
-        delayed = [i for i, link in enumerate(self.motor_links) if link.in_flight]
+        delayed = [] if self._motor_clean else [i for i, link in enumerate(self.motor_links) if link.in_flight]
         if delayed:
             self._advance_stepwise(steps, dt, delayed)
             return

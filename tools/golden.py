@@ -1,13 +1,15 @@
 """Golden trajectory hashes of the built-in scenarios, from the in-process lockstep.
 
 ``python -m tools.golden`` checks every built-in scenario against ``golden_hashes.json`` (its first
-``SHORT_S`` seconds, as the test suite does, and with ``--full`` its whole duration); ``--update``
+``SHORT_S`` seconds, as the test suite does, and with ``--full`` its whole duration): the
+trajectory hash and a hash of the run's counters (radio, links, collisions, motors); ``--update``
 rewrites the file. A change that is meant to alter trajectories (a different integration order,
 a new default) updates the file in the same commit and says so; any other change keeps it.
 """
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import sys
 import time
@@ -22,9 +24,21 @@ SHORT_S = 4.0
 
 
 def scenario_hash(name: str, duration_s: float | None = None) -> str:
+    """The trajectory hash of a built-in scenario's in-process lockstep."""
+    return scenario_hashes(name, duration_s)[0]
+
+
+def scenario_hashes(name: str, duration_s: float | None = None) -> tuple[str, str]:
+    """(trajectory hash, hash of the run's counters: radio and link statistics, collisions,
+    simulator counters, deadline misses, the motors' final state)."""
     cli = {} if duration_s is None else {"run.duration_s": duration_s}
-    result, _sim, _tr = run_inprocess(load_scenario(name, [], cli))
-    return trajectory_sha256(result.t, result.poses)
+    result, sim, _tr = run_inprocess(load_scenario(name, [], cli))
+    state = {"radio": sim.radio.counters(), "links": {k: v.as_dict() for k, v in sim.link_stats.items()},
+             "collisions": [sim.collisions.total, sim.collisions.robot_robot, sim.collisions.robot_obstacle],
+             "counters": vars(sim.counters), "misses": result.deadline_misses.tolist(),
+             "motors": [sim.motors.position_rad.tolist(), sim.motors.velocity_rad_s.tolist()]}
+    digest = hashlib.sha256(json.dumps(state, sort_keys=True, default=str).encode()).hexdigest()
+    return trajectory_sha256(result.t, result.poses), digest
 
 
 def load() -> dict:
@@ -45,13 +59,14 @@ def main(argv: list[str] | None = None) -> int:
             if kind == "full" and not a.full:
                 continue
             t0 = time.perf_counter()
-            h = scenario_hash(name, dur)
-            ok = entry.get(kind) == h
+            got = dict(zip((kind, kind + "_state"), scenario_hashes(name, dur)))
+            ok = all(entry.get(k) == h for k, h in got.items())
             bad += not ok and not a.update
-            print(f"{name:18s} {kind:5s} {h[:16]} {'ok' if ok else ('new' if a.update else 'DIFFERS from ' + str(entry.get(kind))[:16])}"
+            print(f"{name:18s} {kind:5s} {got[kind][:16]} "
+                  f"{'ok' if ok else ('new' if a.update else 'DIFFERS: ' + ', '.join(k for k in got if entry.get(k) != got[k]))}"
                   f"  ({time.perf_counter() - t0:.1f} s)", flush=True)
             if a.update:
-                entry[kind] = h
+                entry.update(got)
     if a.update:
         GOLDEN.write_text(json.dumps(golden, indent=1, sort_keys=True) + "\n")
     return 1 if bad else 0
