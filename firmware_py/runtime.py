@@ -4,9 +4,11 @@ Two clocks, one loop body:
   * ``lockstep``: the host is the master. Each CLOCK_TICK bundle is one control step; the robot
     answers with its set-points and a TICK_DONE. No wall-clock time enters the computation, so
     runs are deterministic.
-  * ``realtime``: the robot runs on its own monotonic clock with deadline sleeps (no busy wait);
-    each period it drains what arrived, computes and sends. A period whose work ends after the
-    next deadline is an overrun: counted, and the schedule skips ahead instead of bunching up.
+  * ``realtime``: the host's clock leads and the loop runs on the arrival of each sensor
+    bundle (a data-ready interrupt, as PX4's loop runs on its gyro's): it computes at once with
+    the host's tick and time, and the world does not wait for it. A bundle that arrives while
+    the previous step still runs is merged into the next step; each tick skipped that way is an
+    overrun, counted and reported in TICK_DONE.
 
 The runtime stops on SIGTERM/SIGINT, on the host's END message, and when the host's liveliness
 token disappears (hostsim died), and always closes the bus session (an open zenoh callback
@@ -187,22 +189,28 @@ class Runtime:
                 link.send(self.step(self.clock.tick, self.clock.t_s))
 
     def _run_realtime(self) -> None:
+        """The host's clock leads: each sensor bundle (closed by CLOCK_TICK with the host's tick
+        and time) starts a control step at once, as a firmware whose loop runs on its sensor
+        board's data-ready. Bundles that arrived while the last step ran are taken together
+        (drivers keep the latest reading); the ticks skipped that way are overruns."""
         link = self.link
-        t0 = time.monotonic()
-        tick = 0
-        deadline = t0
+        last = None
         while not self._stop.is_set():
-            now = time.monotonic()
-            self.ingest_frames(link.drain())
-            link.send(self.step(tick, now - t0))
-            tick += 1
-            deadline += self.period_s
-            now = time.monotonic()
-            if now > deadline:                       # missed: count it and skip ahead
-                missed = int((now - deadline) / self.period_s) + 1
-                self.overruns += missed
-                deadline += missed * self.period_s
-            self._stop.wait(deadline - now if deadline > now else 0.0)
+            frames = link.recv(link.recv_timeout_s)
+            if not frames:
+                continue
+            self.clock.fresh = False
+            self.ingest_frames(frames)
+            late = link.drain()
+            if late:
+                self.ingest_frames(late)
+            if not self.clock.fresh or self._stop.is_set():
+                continue
+            tick = self.clock.tick
+            if last is not None and tick > last + 1:
+                self.overruns += tick - last - 1
+            last = tick
+            link.send(self.step(tick, self.clock.t_s))
 
     def summary(self) -> str:
         mean_ms = 1000.0 * self.compute_s_total / self.ticks if self.ticks else 0.0

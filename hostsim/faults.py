@@ -11,6 +11,9 @@ An event is a plain dict (validated by the scenario loader) active from ``at_s``
                     latency_s old)
   kind = "partition" group = [...] and versus = [...] (default: everybody else) cannot hear each other
   kind = "blackout" robots hear nobody and nobody hears them
+  kind = "host"     mode = "stall": the host simulator loses stall_ms of wall time at every
+                    control tick (a CPU hog on the host); in lockstep only the wall clock
+                    notices, in real time the host falls behind and the run says so
 
 Radio partitions and blackouts are handed to the radio channel up front (they are windows in
 sim time); device faults switch at the first control tick at or after their times. Every switch
@@ -26,7 +29,7 @@ import numpy as np
 from .radio import Partition
 
 WHEELS = {"left": (0,), "right": (1,), "both": (0, 1)}
-DEVICE_KINDS = ("motor", "encoder", "rab")
+DEVICE_KINDS = ("motor", "encoder", "rab", "host")
 RADIO_KINDS = ("partition", "blackout")
 STREAM_FAULTS = 7
 
@@ -63,6 +66,7 @@ class FaultPlan:
         self.encoder_frozen: dict[tuple[int, int], int] = {}
         self.encoder_drift = np.zeros((n, 2))          # counts per second
         self.encoder_offset = np.zeros((n, 2))         # accumulated drift, counts
+        self.host_stall_s = 0.0                        # wall time the host loses each control tick
 
     def robots(self, ev: dict) -> list[int]:
         return list(ev.get("robots", range(self.n)))
@@ -100,7 +104,10 @@ class FaultPlan:
         drift = np.zeros((self.n, 2))
         frozen_now = set()
         counts = mot.encoder_counts()
+        self.host_stall_s = max((ev["stall_ms"] / 1000.0 for ev in self.active if ev["kind"] == "host"), default=0.0)
         for ev in self.active:
+            if ev["kind"] == "host":
+                continue
             for i in self.robots(ev):
                 kind, mode = ev["kind"], ev["mode"]
                 for w in WHEELS[ev.get("wheel", "both")] if kind in ("motor", "encoder") else ():

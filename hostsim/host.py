@@ -35,12 +35,14 @@ class HostResult:
     ticks: int = 0
     host_lag_events: int = 0           # realtime: the host fell behind the wall clock and skipped ahead
     wall_s: float = 0.0
+    realtime: "RealtimeStats | None" = None   # realtime: how well the wall clock was kept
+    robot_overruns: np.ndarray | None = None  # (N,) each robot's overruns, from its last TICK_DONE
     extra: dict = field(default_factory=dict)
 
 
 class Host:
     def __init__(self, sim: Simulator, transport: HostTransport, *, control_hz: float, duration_s: float, clock: str,
-                 deadline_s: float = 2.0, join_timeout_s: float = 30.0,
+                 deadline_s: float = 2.0, join_timeout_s: float = 30.0, realtime_tolerance_s: float = 0.1,
                  progress: Callable[[float, float], None] | None = None,
                  log: Callable[[str], None] | None = None) -> None:
         self.sim, self.transport = sim, transport
@@ -62,6 +64,7 @@ class Host:
         self.lag_events = 0
         self._wall0: float | None = None
         self._joined_at_start: list[int] = []
+        self.realtime = RealtimeStats(realtime_tolerance_s)
 
     # ------------------------------------------------------------------ liveliness
     def _on_robot(self, rid: int, alive: bool) -> None:
@@ -131,7 +134,8 @@ class Host:
         return HostResult(np.array(self._times), np.array(self._poses).reshape(len(self._times), self.n, 3),
                           self.misses.copy(), list(self._joined_at_start), list(self.died), completed,
                           interrupted, ticks=max(0, len(self._times) - 1), host_lag_events=self.lag_events,
-                          wall_s=wall, extra={"telemetry": np.array(self._telemetry).reshape(
+                          wall_s=wall, realtime=self.realtime if self.clock == "realtime" else None,
+                          robot_overruns=self.sim.robot_overruns.copy(), extra={"telemetry": np.array(self._telemetry).reshape(
                               len(self._times), self.n, self.sim.telemetry.shape[1])})
 
     def end_of_run(self) -> None:
@@ -159,6 +163,7 @@ class Host:
             self._handle_deaths()
             self._record()
             pending = self._publish_tick(tick)
+            self._stall()
             deadline = time.monotonic() + self.deadline_s
             while pending:
                 pending -= self._handle_deaths()
@@ -179,28 +184,61 @@ class Host:
             sim.t_s = (tick + 1) * self.control_dt        # no drift from summing substeps
             self.progress(sim.t_s, self.duration_s)
 
+    def _stall(self) -> None:
+        """An injected host stall (faults kind "host"): lose that much wall time now."""
+        faults = self.sim.faults
+        if faults is not None and faults.host_stall_s > 0.0:
+            time.sleep(faults.host_stall_s)
+
     def _run_realtime(self) -> None:
-        sim, transport = self.sim, self.transport
+        """Physics in fixed steps against the monotonic clock, robots' frames applied at the step
+        in which they arrive, sensor bundles at the control rate. Each step records how far the
+        host is behind the wall clock; more than max(0.25 s, 5 control ticks) behind, it slips
+        its clock (a lag event) rather than sprint, and the run reports that it did not keep
+        real time."""
+        sim, transport, rt = self.sim, self.transport, self.realtime
         dt = sim.physics_dt_s
-        t0 = time.monotonic()
-        next_control, tick = 0.0, 0
+        per_tick = max(1, int(round(self.control_dt / dt)))
+        total = int(round(self.duration_s / dt))
         max_lag_s = max(0.25, 5 * self.control_dt)
-        while sim.t_s < self.duration_s - 1e-9:
+        t0 = time.monotonic()
+        step = tick = 0
+        while step < total:
             self._handle_deaths()
             for rid, payload in transport.drain():
                 if 0 <= rid < self.n:
                     sim.apply(rid, payload)
-            if sim.t_s >= next_control - 1e-9:
+            if step % per_tick == 0:
                 transport.poll()
                 self._record()
                 self._publish_tick(tick)
+                self._stall()
                 tick += 1
-                next_control += self.control_dt
                 self.progress(sim.t_s, self.duration_s)
             sim.advance(dt)
+            step += 1
+            sim.t_s = step * dt                            # no drift from summing steps
             behind = (time.monotonic() - t0) - sim.t_s
+            rt.observe(behind, dt)
             if behind > max_lag_s:              # overloaded: slip the clock rather than sprint
                 self.lag_events += 1
+                rt.slipped_s += behind
                 t0 += behind
             elif behind < 0:
                 time.sleep(-behind)
+
+
+@dataclass
+class RealtimeStats:
+    """How well a real-time run kept the wall clock: the largest lag of the simulation behind it,
+    the simulated time spent more than ``tolerance_s`` behind, and the wall time slipped."""
+    tolerance_s: float = 0.1
+    lag_max_s: float = 0.0
+    behind_s: float = 0.0
+    slipped_s: float = 0.0
+
+    def observe(self, behind_s: float, dt_s: float) -> None:
+        if behind_s > self.lag_max_s:
+            self.lag_max_s = behind_s
+        if behind_s > self.tolerance_s:
+            self.behind_s += dt_s

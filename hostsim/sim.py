@@ -89,6 +89,7 @@ class Simulator:
         self._motor_clean = motor_link.is_clean
         self._outbox: list[tuple[int, bytes]] = []  # radio packets handed over, not yet on air
         self.counters = Counters()
+        self.robot_overruns = np.zeros(n, dtype=np.int64)   # as each robot's last TICK_DONE reported
         self.telemetry = np.full((n, 0), np.nan)   # latest value of each app telemetry channel (set_telemetry)
         self._last_heartbeat_s = -np.inf
 
@@ -236,7 +237,9 @@ class Simulator:
             elif isinstance(msg, m.Telemetry):
                 if msg.index < self.telemetry.shape[1]:
                     self.telemetry[i, msg.index] = msg.value
-            elif not isinstance(msg, m.TickDone):
+            elif isinstance(msg, m.TickDone):
+                self.robot_overruns[i] = msg.overruns     # the firmware's own count so far
+            else:
                 self.counters.malformed += 1   # decodable, but not a frame a robot sends
         if motor is None:
             if wheels:

@@ -8,7 +8,9 @@
   shoal bench        lockstep throughput against the bare transport floor
 
 Exit status: 0 the run completed; 1 it completed but a robot process died or failed;
-2 bad input (nothing was started); 130 interrupted (the results so far are written).
+2 bad input (nothing was started); 3 a real-time run that did not keep real time (the host
+fell behind the wall clock or robots overran: metrics.json's "realtime" says how far and how
+long); 130 interrupted (the results so far are written).
 """
 from __future__ import annotations
 
@@ -19,7 +21,7 @@ from pathlib import Path
 
 from .scenario import ScenarioError, builtin_scenarios, load_scenario
 
-EXIT_OK, EXIT_ROBOT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_OK, EXIT_ROBOT_FAILED, EXIT_BAD_INPUT, EXIT_REALTIME_NOT_KEPT, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
 
 
 class Progress:
@@ -123,7 +125,10 @@ def cmd_run(args: argparse.Namespace, scenario: str) -> int:
         print("\n".join("    " + line for line in r.tail().splitlines()), file=sys.stderr)
     if outcome.result.interrupted:
         return EXIT_INTERRUPTED
-    return EXIT_ROBOT_FAILED if outcome.failed or outcome.result.died else EXIT_OK
+    if outcome.failed or outcome.result.died:
+        return EXIT_ROBOT_FAILED
+    rt = outcome.metrics.get("realtime")
+    return EXIT_REALTIME_NOT_KEPT if rt and not rt["kept"] else EXIT_OK
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -236,8 +236,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
         with open_transport(sc, run_id, out_dir, record_can, extra) as (transport, endpoint):
             join_timeout = EXTERNAL_JOIN_TIMEOUT_S if external else sc.run.join_timeout_s
             host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
-                        clock=sc.run.clock, deadline_s=sc.run.deadline_s,
-                        join_timeout_s=join_timeout, progress=progress, log=log)
+                        clock=sc.run.clock, deadline_s=sc.run.deadline_s, join_timeout_s=join_timeout,
+                        realtime_tolerance_s=sc.run.realtime_tolerance_s, progress=progress, log=log)
             for k in sorted(external):
                 log(f"waiting for external robot {k}; start it with:\n  "
                     + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False)))

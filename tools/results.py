@@ -102,6 +102,26 @@ SERIES_COLUMNS = {E_D_SERIES: "formation_error", ENERGY_SERIES: "energy_m2", GRO
                   EST_SERIES: "estimation_error_m", LATTICE_SERIES: "lattice_quality"}
 
 
+MAX_OVERRUN_FRACTION = 0.001     # a real-time run whose robots skipped more ticks than this did not keep real time
+
+
+def realtime_report(result, robots: int) -> dict | None:
+    """How a real-time run kept the wall clock (None in lockstep): ``kept`` is false when the
+    host fell more than the tolerance behind, slipped its clock, or robots overran more than
+    MAX_OVERRUN_FRACTION of their ticks (the CLI then exits with status 3)."""
+    rt = result.realtime
+    if rt is None:
+        return None
+    ticks = result.ticks * max(1, len(result.joined))
+    overruns = int(result.robot_overruns.sum()) if result.robot_overruns is not None else 0
+    fraction = overruns / ticks if ticks else 0.0
+    return {"kept": bool(result.host_lag_events == 0 and rt.lag_max_s <= rt.tolerance_s
+                         and fraction <= MAX_OVERRUN_FRACTION),
+            "tolerance_s": rt.tolerance_s, "lag_max_s": rt.lag_max_s, "behind_s": rt.behind_s,
+            "slipped_s": rt.slipped_s, "lag_events": result.host_lag_events,
+            "robot_overruns": overruns, "robot_ticks": ticks, "overrun_fraction": fraction}
+
+
 def compute_metrics(sc: Scenario, sim, result, failed,
                     telemetry: tuple[str, ...] = ()) -> tuple[dict, dict[str, np.ndarray]]:
     """metrics.json's content, and the time series behind it (E_D, tension energy, groups)."""
@@ -130,6 +150,9 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         "transport": {"bundles_out": c.bundles_out, "bundles_in": c.bundles_in, "malformed": c.malformed,
                 "stale": c.stale, "motor_requests_rejected": sim.board.rejected},
         "host_lag_events": result.host_lag_events,
+        "robot_overruns": int(result.robot_overruns.sum()) if result.robot_overruns is not None else 0,
+        "robot_overruns_by_robot": result.robot_overruns.tolist() if result.robot_overruns is not None else [],
+        "realtime": realtime_report(result, sc.run.robots),
         "robots_exit_s": result.extra.get("exit_s"),     # end of run until the last robot process exited
         "robots_joined": len(result.joined),
         "robots_died": [{"robot": r, "t_s": ts} for r, ts in result.died],
@@ -267,6 +290,19 @@ def _fmt(x, spec: str = ".3f", unit: str = "") -> str:
     return "n/a" if x is None else f"{x:{spec}}{unit}"
 
 
+def realtime_line(rt: dict) -> str:
+    """The summary's verdict on a real-time run."""
+    over = f"robot overruns {rt['robot_overruns']} of {rt['robot_ticks']} ticks ({100 * rt['overrun_fraction']:.2f} %)"
+    if rt["kept"]:
+        return f"kept (lag at most {1000 * rt['lag_max_s']:.0f} ms; {over})"
+    why = [f"lag up to {rt['lag_max_s']:.2f} s (tolerance {rt['tolerance_s']:g} s)",
+           f"{rt['behind_s']:.1f} s of the run more than the tolerance behind"]
+    if rt["lag_events"]:
+        why.append(f"clock slipped {rt['lag_events']} times ({rt['slipped_s']:.1f} s)")
+    why.append(over)
+    return "NOT KEPT: " + "; ".join(why) + " -- the results do not show real-time behaviour"
+
+
 def summary(metrics: dict, out_dir: Path) -> str:
     m = metrics
     status = "completed" if m["completed"] else ("interrupted" if m["interrupted"] else "incomplete")
@@ -299,7 +335,7 @@ def summary(metrics: dict, out_dir: Path) -> str:
           if "finish_count" in m else []),
         ("min pair distance", _fmt(m["min_pair_distance_m"], ".3f", " m")),
         ("collisions", str(m["collisions"])),
-        ("deadline misses", str(m["deadline_misses"])),
+        *([("real time", realtime_line(m["realtime"]))] if m.get("realtime") else [("deadline misses", str(m["deadline_misses"]))]),
         ("radio messages", f"sent {m['messages']['sent']}, delivered {m['messages']['delivered']}, dropped {m['messages']['dropped']}"),
         ("robots", f"{m['robots_joined']} joined, {len(m['robots_died'])} died, {len(m['robots_failed'])} exited with an error"),
         ("trajectory sha256", m["trajectory_sha256"][:16] + "…"),

@@ -62,6 +62,7 @@ class RunConfig:
     physics_hz: float = 100.0       # simulator step rate, an integer multiple of control_hz
     deadline_s: float = 2.0         # lockstep: wall-clock wait for a robot before a deadline miss
     join_timeout_s: float = 30.0    # wall-clock wait for all robot processes to join
+    realtime_tolerance_s: float = 0.1   # realtime: the most the simulation may lag the wall clock
 
     @property
     def physics_per_control(self) -> int:
@@ -540,6 +541,7 @@ _RUN_CHECKS: dict[str, Check] = {
     "robots": _int(1, 1000), "duration_s": _float(gt=0), "clock": _choice("lockstep", "realtime"),
     "seed": _int(0), "bus": _choice("zenoh", "can"), "control_hz": _float(gt=0),
     "physics_hz": _float(gt=0), "deadline_s": _float(gt=0), "join_timeout_s": _float(gt=0),
+    "realtime_tolerance_s": _float(gt=0),
 }
 _START_CHECKS: dict[str, Check] = {
     "mode": _choice("random", "poses", "circle", "grid"), "area": _box,
@@ -614,7 +616,7 @@ _LINK_CHECKS: dict[str, Check] = {
 }
 
 
-_EVENT_COMMON = {"kind": _choice("motor", "encoder", "rab", "partition", "blackout"),
+_EVENT_COMMON = {"kind": _choice("motor", "encoder", "rab", "partition", "blackout", "host"),
                  "at_s": _float(ge=0), "until_s": _float(ge=0), "robots": _list}
 _EVENT_KEYS: dict[str, dict[str, Check]] = {
     "motor": {"wheel": _choice("left", "right", "both"), "mode": _choice("stuck", "dead", "gain"),
@@ -625,9 +627,10 @@ _EVENT_KEYS: dict[str, dict[str, Check]] = {
             "bearing_noise_rad": _float(ge=0), "sector_rad": _vec(2, "[from, to]"), "latency_s": _float(ge=0)},
     "partition": {"group": _list, "versus": _list},
     "blackout": {},
+    "host": {"mode": _choice("stall"), "stall_ms": _float(ge=0)},
 }
 _EVENT_REQUIRED = {("motor", "gain"): "gain", ("encoder", "drift"): "drift_counts_per_s",
-                   ("rab", "blind"): "sector_rad", ("rab", "stale"): "latency_s"}
+                   ("rab", "blind"): "sector_rad", ("rab", "stale"): "latency_s", ("host", "stall"): "stall_ms"}
 
 
 def _link(ctx: _Ctx, raw: dict, name: str) -> LinkSpec:
