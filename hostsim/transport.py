@@ -43,9 +43,12 @@ class BundleTransport(HostTransport):
         self.sub = None
         self.n = 0
         self.bad_topics = 0
+        self.bytes_out = self.bytes_in = 0       # bundle payload bytes sent to / received from robots
+        self._rid: dict[str, int] = {}           # tx topic -> robot id
 
     def start(self, n: int, on_robot: RobotCallback) -> None:
         self.n = n
+        self._rid = {topics.robot_tx(rid): rid for rid in range(n)}
         self.sub = self.bus.subscribe(topics.ALL_ROBOT_TX, FIFO, depth=max(256, 16 * n))
 
         def on_token(topic: str, alive: bool) -> None:
@@ -57,14 +60,19 @@ class BundleTransport(HostTransport):
         self.bus.watch_tokens(topics.ALL_ROBOTS_ALIVE, on_token)
 
     def send(self, rid: int, bundle: bytes) -> None:
+        self.bytes_out += len(bundle)
         self.bus.publish(topics.robot_rx(rid), bundle)
 
     def _item(self, item):
-        try:
-            return topics.robot_id_of(item[0]), item[1]
-        except (ValueError, IndexError):
-            self.bad_topics += 1
-            return None
+        rid = self._rid.get(item[0])
+        if rid is None:
+            try:
+                rid = topics.robot_id_of(item[0])
+            except (ValueError, IndexError):
+                self.bad_topics += 1
+                return None
+        self.bytes_in += len(item[1])
+        return rid, item[1]
 
     def recv(self, timeout_s: float):
         item = self.sub.recv(timeout_s)

@@ -1,16 +1,23 @@
-"""``shoal bench``: lockstep throughput against the bare transport floor, measured in one run.
+"""``shoal bench``: what users run, against the bare transport, measured in one run.
 
-For each N it measures
-  * floor - N echo processes (tools.bench_echo) answering a host that publishes each a bundle of
-    the size a real N-robot tick has and waits for all answers: the cost of the transport alone;
-  * shoal - the real lockstep (the polygon scenario with N robots: sensing, device emulation,
-    firmware, physics), its robot-ticks per second over the run loop (start-up excluded);
-and prints both and their ratio (ratios hold on a noisy machine; absolute figures do not). It
-also measures one robot process's start-up time (spawn to liveliness token) and resident memory.
+Sections (each prints its figures as it goes; ``--json`` prints them all as one JSON object):
+  * lockstep - each built-in scenario of LOCKSTEP_CASES runs for real (robot processes, zenoh,
+    the simulator; robot-ticks/s of the run loop, start-up excluded), then the *floor* at the
+    same N: N echo processes (tools.bench_echo, the firmware's own BundleLink) answering a host
+    that sends each a bundle of the size the scenario's ticks had (BundleTransport, the same
+    zenoh configuration) and waits for all answers. The ratio shoal/floor holds on a noisy
+    machine where absolute figures do not.
+  * realtime - fish-unification (120 robots) in real time: did the host keep the wall clock
+    (lag, slips, robot overruns: metrics.json's "realtime").
+  * can - polygon on --bus can against the same run on zenoh, and the CAN hub's aggregate
+    frame rate with its timing model on.
+  * startup - one robot process: spawn to its liveliness token and its resident memory
+    (median of 5); and the 120-robot run's join time and total resident memory (RSS summed,
+    and PSS, which counts shared pages once).
 """
 from __future__ import annotations
 
-import math
+import json
 import secrets
 import statistics
 import subprocess
@@ -24,6 +31,11 @@ from bus.robot_link import END_OF_RUN_BUNDLE
 from bus.zenoh_bus import ZenohBus, free_tcp_endpoint
 from hostsim.transport import BundleTransport
 
+# (scenario, simulated seconds measured): the issue's three, the seeds' swarm sizes.
+LOCKSTEP_CASES = (("polygon", 30.0), ("fish-maintenance", 20.0), ("fish-unification", 10.0))
+REALTIME_CASE = ("fish-unification", 60.0)
+CAN_CASE = ("polygon", 6, 10.0)
+
 
 def _wait(pred, timeout: float) -> bool:
     end = time.monotonic() + timeout
@@ -34,13 +46,14 @@ def _wait(pred, timeout: float) -> bool:
     return False
 
 
-def floor_ticks_per_s(n: int, ticks: int) -> float:
+def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
     """Robot-ticks/s of a lockstep over ``n`` echo robots: the host's own transport
-    (``BundleTransport`` on the launcher's router session) publishes each a bundle of the size
-    an n-robot tick has and waits for all answers; nothing is simulated or computed."""
+    (``BundleTransport`` on the launcher's router session) publishes each a bundle of
+    ``rx_bytes`` (default: the size an n-robot tick has when all see each other) and waits for
+    all answers; nothing is simulated or computed."""
     run_id = "b" + secrets.token_hex(5)
     endpoint = free_tcp_endpoint()
-    payload = bytes(11 * (n - 1) + 60)          # a tick bundle of an N-robot swarm that all see each other
+    payload = bytes(rx_bytes if rx_bytes is not None else 11 * (n - 1) + 60)
     with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
         joined = set()
         transport = BundleTransport(bus)
@@ -70,18 +83,89 @@ def floor_ticks_per_s(n: int, ticks: int) -> float:
                     p.kill()
 
 
-def shoal_ticks_per_s(n: int, ticks: int) -> float:
+def run_builtin(name: str, *sets: str, on_joined=None, **cli) -> dict:
+    """Run a built-in scenario for real and return its metrics.json content."""
     from .launcher import run_scenario
     from .scenario import load_scenario
-    side = math.ceil(math.sqrt(n)) * 0.8
-    sc = load_scenario("polygon", ["start.mode=\"grid\"", f"start.area=[{-side/2}, {-side/2}, {side/2}, {side/2}]",
-                                   f"world.arena=[{-side}, {-side}, {side}, {side}]"],
-                       {"run.robots": n, "run.duration_s": ticks / 10.0, "run.deadline_s": 10.0})
+    sc = load_scenario(name, list(sets), {f"run.{k}": v for k, v in cli.items()})
     with tempfile.TemporaryDirectory() as d:
-        out = run_scenario(sc, Path(d))
-    if out.metrics["deadline_misses"]:
-        print(f"  warning: {out.metrics['deadline_misses']} deadline misses at N = {n}")
-    return out.metrics["robot_ticks_per_s"]
+        return run_scenario(sc, Path(d), log=lambda s: None, on_joined=on_joined).metrics
+
+
+def lockstep_section(cases=LOCKSTEP_CASES, floor_ticks: int = 200, say=print) -> list[dict]:
+    say("lockstep: real scenarios against the bare zenoh floor at the same N (robot-ticks/s)")
+    say(f"  {'scenario':<18} {'N':>4}  {'shoal':>7}  {'x real':>6}  {'floor':>7}  {'shoal/floor':>11}")
+    rows = []
+    for name, duration in cases:
+        m = run_builtin(name, duration_s=duration)
+        n = m["robots"]
+        rx = m["transport"]["bytes_out"] // max(1, m["transport"]["bundles_out"])
+        floor = floor_ticks_per_s(n, floor_ticks, rx)
+        row = {"scenario": name, "robots": n, "shoal": m["robot_ticks_per_s"], "realtime_factor": m["realtime_factor"],
+               "floor": floor, "ratio": m["robot_ticks_per_s"] / floor, "rx_bundle_bytes": rx,
+               "deadline_misses": m["deadline_misses"]}
+        rows.append(row)
+        say(f"  {name:<18} {n:>4}  {row['shoal']:>7.0f}  {row['realtime_factor']:>5.1f}x  {floor:>7.0f}  {row['ratio']:>11.2f}"
+            + (f"  ({m['deadline_misses']} deadline misses)" if m["deadline_misses"] else ""))
+    return rows
+
+
+def _memory_kb(pids: list[int]) -> tuple[int, int]:
+    """(sum of RSS, sum of PSS) in kB of the live processes among ``pids``."""
+    rss = pss = 0
+    for pid in pids:
+        try:
+            rss += int(Path(f"/proc/{pid}/status").read_text().split("VmRSS:")[1].split()[0])
+            for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    pss += int(line.split()[1])
+        except (OSError, IndexError, ValueError):
+            pass
+    return rss, pss
+
+
+def realtime_section(name: str = REALTIME_CASE[0], duration_s: float = REALTIME_CASE[1], robots: int | None = None,
+                     say=print) -> dict:
+    mem: dict = {}
+
+    def sample(procs) -> None:
+        import os
+        time.sleep(1.0)                                   # let them settle into the loop
+        mem["robots_rss_kb"], mem["robots_pss_kb"] = _memory_kb([r.proc.pid for r in procs])
+        mem["launcher_rss_kb"], mem["launcher_pss_kb"] = _memory_kb([os.getpid()])
+    m = run_builtin(name, on_joined=sample, clock="realtime", duration_s=duration_s,
+                    **({"robots": robots} if robots else {}))
+    rt = m["realtime"]
+    row = {"scenario": name, "robots": m["robots"], "duration_s": m["duration_s"], "realtime_factor": m["realtime_factor"],
+           **rt, "join_s": m["robots_join_s"], "collisions": m["collisions"], "robots_died": len(m["robots_died"]), **mem}
+    say(f"realtime: {name}, {m['robots']} robots, {duration_s:g} s: "
+        f"{'kept' if rt['kept'] else 'NOT KEPT'}; real-time factor {m['realtime_factor']:.3f}, lag max "
+        f"{1000 * rt['lag_max_s']:.0f} ms, {rt['lag_events']} slips, robot overruns {rt['robot_overruns']} of "
+        f"{rt['robot_ticks']} ticks ({100 * rt['overrun_fraction']:.3f} %), {m['collisions']} collisions, "
+        f"{len(m['robots_died'])} died")
+    if mem:
+        say(f"  memory: robots RSS {mem['robots_rss_kb'] / 1024:.0f} MB in all (PSS {mem['robots_pss_kb'] / 1024:.0f} MB), "
+            f"launcher RSS {mem['launcher_rss_kb'] / 1024:.0f} MB; joined in {m['robots_join_s']:.1f} s")
+    return row
+
+
+def can_section(say=print) -> dict:
+    name, robots, duration = CAN_CASE
+    z = run_builtin(name, robots=robots, duration_s=duration)
+    c = run_builtin(name, robots=robots, duration_s=duration, bus="can")
+    row = {"scenario": name, "robots": robots, "zenoh": z["robot_ticks_per_s"], "can": c["robot_ticks_per_s"],
+           "ratio": c["robot_ticks_per_s"] / z["robot_ticks_per_s"],
+           "same_trajectory": z["trajectory_sha256"] == c["trajectory_sha256"]}
+    say(f"can: {name} with {robots} robots, lockstep: can {row['can']:.0f} robot-ticks/s, zenoh {row['zenoh']:.0f}, "
+        f"can/zenoh {row['ratio']:.2f}{'' if row['same_trajectory'] else '  (TRAJECTORIES DIFFER)'}")
+    try:
+        from bus.can_hub import bench_throughput
+    except ImportError:
+        return row
+    hub = bench_throughput()
+    row["hub"] = hub
+    say(f"  hub: {hub['frames_per_s']:.0f} frames/s in aggregate over {hub['channels']} channels (timing model on)")
+    return row
 
 
 def robot_process_figures(samples: int = 5) -> tuple[float, float]:
@@ -104,8 +188,7 @@ def robot_process_figures(samples: int = 5) -> tuple[float, float]:
                     raise RuntimeError("robot did not join")
                 startup.append(1000.0 * (joined[0] - t0))
                 time.sleep(0.3)
-                status = Path(f"/proc/{p.pid}/status").read_text()
-                rss.append(int(status.split("VmRSS:")[1].split()[0]) / 1024.0)
+                rss.append(_memory_kb([p.pid])[0] / 1024.0)
             finally:
                 bus.publish(topics.robot_rx(0), END_OF_RUN_BUNDLE)
                 try:
@@ -115,13 +198,32 @@ def robot_process_figures(samples: int = 5) -> tuple[float, float]:
     return statistics.median(startup), statistics.median(rss)
 
 
-def main(ns: list[int], ticks: int = 100) -> int:
-    print(f"shoal bench: lockstep robot-ticks/s over {ticks} ticks, against the bare transport floor (same run)")
-    print(f"  {'N':>4}  {'floor':>10}  {'shoal':>10}  {'shoal/floor':>11}")
-    for n in ns:
-        floor = floor_ticks_per_s(n, ticks)
-        real = shoal_ticks_per_s(n, ticks)
-        print(f"  {n:>4}  {floor:>10.0f}  {real:>10.0f}  {real / floor:>11.2f}", flush=True)
-    startup_ms, rss_mb = robot_process_figures()
-    print(f"  one robot process: start-up to liveliness token {startup_ms:.0f} ms (median of 5), RSS {rss_mb:.1f} MB")
+def startup_section(say=print) -> dict:
+    ms, mb = robot_process_figures()
+    say(f"startup: one robot process: {ms:.0f} ms from spawn to its liveliness token, RSS {mb:.1f} MB (medians of 5)")
+    return {"robot_startup_ms": ms, "robot_rss_mb": mb}
+
+
+SECTIONS = ("lockstep", "realtime", "can", "startup")
+
+
+def main(sections=SECTIONS, as_json: bool = False, realtime_s: float = REALTIME_CASE[1],
+         realtime_robots: list[int] | None = None) -> int:
+    say = (lambda s: print(s, file=sys.stderr, flush=True)) if as_json else (lambda s: print(s, flush=True))
+    out: dict = {"machine": {"cpus": _cpus()}}
+    if "lockstep" in sections:
+        out["lockstep"] = lockstep_section(say=say)
+    if "realtime" in sections:
+        out["realtime"] = [realtime_section(duration_s=realtime_s, robots=n, say=say) for n in (realtime_robots or [None])]
+    if "can" in sections:
+        out["can"] = can_section(say=say)
+    if "startup" in sections:
+        out["startup"] = startup_section(say=say)
+    if as_json:
+        print(json.dumps(out, indent=1))
     return 0
+
+
+def _cpus() -> int:
+    import os
+    return len(os.sched_getaffinity(0))

@@ -5,7 +5,7 @@
   shoal demo         the built-in ``polygon`` scenario (8 robots, random start)
   shoal list         the built-in scenarios
   shoal sweep SCENARIO --param KEY=V1,V2 [--param ...] [--seeds 5] [--jobs J] [--out DIR]
-  shoal bench        lockstep throughput against the bare transport floor
+  shoal bench [SECTION ...] [--json]   lockstep against the transport floor, real time, CAN, start-up
 
 Exit status: 0 the run completed; 1 it completed but a robot process died or failed;
 2 bad input (nothing was started); 3 a real-time run that did not keep real time (the host
@@ -142,9 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("list", help="list the built-in scenarios")
     from . import sweep as sweep_mod
     sweep_mod.add_arguments(sub.add_parser("sweep", help="run a grid of parameters x seeds; CSV and plot"))
-    bench = sub.add_parser("bench", help="lockstep robot-ticks/s against the bare transport floor")
-    bench.add_argument("--robots", type=int, nargs="+", default=[10, 50, 100])
-    bench.add_argument("--ticks", type=int, default=100)
+    from .bench import REALTIME_CASE, SECTIONS
+    bench = sub.add_parser("bench", help="what users run against the bare transport: lockstep, real time, CAN, start-up")
+    bench.add_argument("sections", nargs="*", choices=[[], *SECTIONS], default=[], metavar="SECTION",
+                       help=f"which to run ({', '.join(SECTIONS)}; default all)")
+    bench.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
+    bench.add_argument("--realtime-s", type=float, default=REALTIME_CASE[1], help="length of the real-time run")
+    bench.add_argument("--realtime-robots", type=int, nargs="+", help="robot counts for the real-time run (default: the scenario's)")
     args = p.parse_args(argv)
     try:
         if args.command == "run":
@@ -161,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:<{width}}  {sc.run.robots:>3} robots  {sc.app.name:<12}  {sc.description}")
             return EXIT_OK
         from .bench import main as bench_main
-        return bench_main(args.robots, args.ticks)
+        return bench_main(args.sections or SECTIONS, args.json, args.realtime_s, args.realtime_robots)
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
 

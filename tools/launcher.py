@@ -188,7 +188,9 @@ def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, e
         endpoint = free_tcp_endpoint()
         with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
             bus.declare_token(topics.HOST_ALIVE)
-            yield BundleTransport(bus), endpoint
+            transport = BundleTransport(bus)
+            yield transport, endpoint
+            extra["bundle_bytes"] = {"out": transport.bytes_out, "in": transport.bytes_in}
         return
     from bus.can_hub import CanHub
     hub = CanHub(bitrate=sc.can.bitrate, stuffing=sc.can.stuffing, tx_queue_len=sc.can.tx_queue_len).start()
@@ -215,10 +217,12 @@ def _channel_summary(st: dict) -> dict:
 
 
 def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
-                 external: frozenset[int] = frozenset(), record_can: bool = False) -> RunOutcome:
+                 external: frozenset[int] = frozenset(), record_can: bool = False,
+                 on_joined=None) -> RunOutcome:
     """Run ``sc`` to its end (or until Ctrl-C) and write the results folder ``out_dir``.
     Robots in ``external`` are not spawned: the host waits for firmwares the user starts (with
-    the printed command), as with a board on a bench or a firmware under a debugger."""
+    the printed command), as with a board on a bench or a firmware under a debugger.
+    ``on_joined(robots)`` is called with the robot processes once all have joined."""
     bad = sorted(k for k in external if not 0 <= k < sc.run.robots)
     if bad:
         raise ValueError(f"--external {bad[0]}: robot ids are 0..{sc.run.robots - 1}")
@@ -241,9 +245,14 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
             for k in sorted(external):
                 log(f"waiting for external robot {k}; start it with:\n  "
                     + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False)))
+            def joined(_ids) -> None:
+                extra["join_s"] = time.monotonic() - t_spawn
+                if on_joined is not None:
+                    on_joined(robots)
             try:
+                t_spawn = time.monotonic()
                 robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", external)
-                result = host.run()
+                result = host.run(on_joined=joined)
             except KeyboardInterrupt:
                 result = host.partial_result(interrupted=True)
             finally:

@@ -148,11 +148,14 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         "radio_broadcasts": c.radio_broadcasts,
         "links": {"radio": radio, **{k: v.as_dict() for k, v in sim.link_stats.items()}},
         "transport": {"bundles_out": c.bundles_out, "bundles_in": c.bundles_in, "malformed": c.malformed,
-                "stale": c.stale, "motor_requests_rejected": sim.board.rejected},
+                "stale": c.stale, "motor_requests_rejected": sim.board.rejected,
+                **({"bytes_out": result.extra["bundle_bytes"]["out"], "bytes_in": result.extra["bundle_bytes"]["in"]}
+                   if "bundle_bytes" in result.extra else {})},
         "host_lag_events": result.host_lag_events,
         "robot_overruns": int(result.robot_overruns.sum()) if result.robot_overruns is not None else 0,
         "robot_overruns_by_robot": result.robot_overruns.tolist() if result.robot_overruns is not None else [],
         "realtime": realtime_report(result, sc.run.robots),
+        "robots_join_s": result.extra.get("join_s"),     # first robot spawned until the last one joined
         "robots_exit_s": result.extra.get("exit_s"),     # end of run until the last robot process exited
         "robots_joined": len(result.joined),
         "robots_died": [{"robot": r, "t_s": ts} for r, ts in result.died],
