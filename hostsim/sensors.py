@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from hostsim.kinematics import wrap_angle
-from hostsim.world import World
+from hostsim.world import World, ray_circle_pairs
 
 TWO_PI = 2.0 * math.pi
 
@@ -170,15 +170,47 @@ class ProximityRing:
         p = np.asarray(poses, dtype=np.float64)
         n = len(p)
         angles = (p[:, 2, None] + self.beam_angles_rad[None, :]).reshape(-1)   # (N * beams,)
-        origins = np.repeat(p[:, :2], self.beams, axis=0) \
-            + body_radius_m * np.column_stack([np.cos(angles), np.sin(angles)])
-        # Every body is a target; a beam never sees its own body (it starts on that rim).
-        dist = world.raycast(origins, angles, self.range_m,
-                             extra_circles=(p[:, :2], body_radius_m)).reshape(n, self.beams)
+        d = np.column_stack([np.cos(angles), np.sin(angles)])
+        origins = np.repeat(p[:, :2], self.beams, axis=0) + body_radius_m * d
+        dist = world.raycast(origins, angles, self.range_m)                  # obstacles, walls
+        # Every other body is a target too; a beam never sees its own body (it starts on that rim).
+        dist = np.minimum(dist, self._bodies(p, origins, d, body_radius_m)).reshape(n, self.beams)
         if self.noise_m > 0.0:
             _check_rngs(rngs, n)
             dist = self._noisy(dist, rngs)
         return dist
+
+    def _bodies(self, p: np.ndarray, origins: np.ndarray, d: np.ndarray, r: float) -> np.ndarray:
+        """(N * beams,) distance along each beam to the first other robot body (inf if none).
+
+        A beam starts on its robot's rim and points outward along its own direction alpha, so it
+        can enter body j (seen from robot i at distance |v| and bearing phi) only when
+        |alpha - phi| <= asin(r / |v|). For each pair within reach only the beams in that window
+        (widened by 1e-7 rad against rounding) are worked out, with the same arithmetic
+        (``world.ray_circle_pairs``) as any ray against any circle; every other beam provably
+        misses, so the readings are exactly those of testing every pair."""
+        n, k = len(p), self.beams
+        best = np.full(n * k, np.inf)
+        if n < 2:
+            return best
+        dx = p[None, :, 0] - p[:, None, 0]                  # [i, j]: from robot i to robot j
+        dy = p[None, :, 1] - p[:, None, 1]
+        reach = self.range_m + 2.0 * r + 1e-9
+        near = dx * dx + dy * dy < reach * reach
+        np.fill_diagonal(near, False)
+        i, j = np.nonzero(near)
+        if len(i) == 0:
+            return best
+        vx, vy = dx[i, j], dy[i, j]
+        half = np.arcsin(np.minimum(1.0, r / np.maximum(np.hypot(vx, vy), 1e-12))) + 1e-7
+        rel = np.mod(np.arctan2(vy, vx) - p[i, 2], TWO_PI)  # bearing of j from i's beam 0
+        step = TWO_PI / k
+        lo = np.ceil((rel - half) / step).astype(np.int64)
+        count = np.minimum(np.floor((rel + half) / step).astype(np.int64) - lo + 1, k)
+        count = np.maximum(count, 0)
+        pair = np.repeat(np.arange(len(i)), count)
+        beam = (lo[pair] + np.arange(len(pair)) - np.repeat(np.cumsum(count) - count, count)) % k
+        return ray_circle_pairs(origins, d, p[:, :2], np.full(n, float(r)), i[pair] * k + beam, j[pair], best)
 
     def _noisy(self, dist: np.ndarray, rngs) -> np.ndarray:
         """dist (N, beams) with noise on hits: rngs[i] draws one value per hit beam of robot i."""

@@ -741,7 +741,13 @@ def _ray_circles(o, d, centres, radii, max_range) -> np.ndarray:
     circ = order[np.arange(len(ray)) + np.repeat(lo - start, counts)]
     fx, fy = o[ray, 0] - centres[circ, 0], o[ray, 1] - centres[circ, 1]
     near = np.flatnonzero(fx * fx + fy * fy < reach * reach)   # the band is wide in y
-    ray, circ, fx, fy = ray[near], circ[near], fx[near], fy[near]
+    return ray_circle_pairs(o, d, centres, radii, ray[near], circ[near], best)
+
+
+def ray_circle_pairs(o, d, centres, radii, ray, circ, best) -> np.ndarray:
+    """Lower best (M,) to the entry distance of each candidate pair (ray[k], circ[k]) that hits:
+    rays o + t*d (o, d: (M, 2)), circles centres (K, 2), radii (K,). Returns best."""
+    fx, fy = o[ray, 0] - centres[circ, 0], o[ray, 1] - centres[circ, 1]
     b = fx * d[ray, 0] + fy * d[ray, 1]                   # < 0 when heading towards the centre
     c = fx * fx + fy * fy - radii[circ] ** 2              # < 0 when the origin is inside
     disc = b * b - c

@@ -168,3 +168,21 @@ def test_whole_tick_encoders_are_the_per_robot_ones_byte_for_byte():
         assert all(data[i * size:(i + 1) * size] == part for i, part in enumerate(board.status_bundles(heartbeat)))
     board.dead[1, 0] = True
     assert board.status_all(True) is None          # a dead controller's robot sends fewer frames
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), beams=st.sampled_from([1, 3, 8, 16, 64]))
+def test_proximity_ring_is_every_ray_against_every_body_bit_for_bit(seed, n, beams):
+    """The ring's beam window per robot pair skips only beams that provably miss."""
+    from hostsim.sensors import ProximityRing
+    rng = np.random.default_rng(seed)
+    side = rng.uniform(0.5, 6.0)
+    p = np.column_stack([rng.uniform(-side, side, (n, 2)), rng.uniform(-np.pi, np.pi, n)])
+    if n > 1:
+        p[1, :2] = p[0, :2] + rng.uniform(0.3, 0.45) * np.array([1.0, 0.0])   # a close pair
+    world = World([Circle((0.0, 0.0), 0.25)], arena=(-side - 1, -side - 1, side + 1, side + 1))
+    ring = ProximityRing(beams, 2.0)
+    angles = (p[:, 2, None] + ring.beam_angles_rad[None, :]).reshape(-1)
+    origins = np.repeat(p[:, :2], beams, axis=0) + R * np.column_stack([np.cos(angles), np.sin(angles)])
+    brute = world.raycast(origins, angles, 2.0, extra_circles=(p[:, :2], R)).reshape(n, beams)
+    assert np.array_equal(ring.read(p, world, R, None), brute)

@@ -46,6 +46,16 @@ def _wait(pred, timeout: float) -> bool:
     return False
 
 
+def _bundle_of(size: int) -> bytes:
+    """A well-formed bundle of about ``size`` bytes (8-byte frames, a shorter one to finish)."""
+    from bus.frames import pack
+    k, rest = divmod(max(size, 3), 11)
+    frames = [(0x100, bytes(8))] * k
+    if rest >= 3:
+        frames.append((0x700, bytes(rest - 3)))
+    return pack(frames)
+
+
 def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
     """Robot-ticks/s of a lockstep over ``n`` echo robots: the host's own transport
     (``BundleTransport`` on the launcher's router session) publishes each a bundle of
@@ -53,7 +63,7 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
     all answers; nothing is simulated or computed."""
     run_id = "b" + secrets.token_hex(5)
     endpoint = free_tcp_endpoint()
-    payload = bytes(rx_bytes if rx_bytes is not None else 11 * (n - 1) + 60)
+    payload = _bundle_of(rx_bytes if rx_bytes is not None else 11 * (n - 1) + 60)
     with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
         joined = set()
         transport = BundleTransport(bus)

@@ -1,9 +1,10 @@
 """The bare floor of the transport: a robot process that does nothing but answer each tick.
 
-``python -m tools.bench_echo --robot-id K --run-id R --connect EP`` opens the robot's link the
-way the firmware does (``bus.robot_link.BundleLink`` on the same zenoh configuration) and
-answers every bundle with a fixed tx bundle of a real robot's size. ``shoal bench`` measures the
-lockstep loop over these to get the floor the real lockstep is compared with.
+``python -m tools.bench_echo --robot-id K --run-id R --connect EP`` opens a client session with
+the firmware's own bus code and configuration (``bus.open_bus("zenoh")``, the robot's rx
+subscription and tx publisher as ``bus.robot_link.BundleLink`` declares them) and answers every
+bundle with a fixed tx bundle of a real robot's size, without decoding it. ``shoal bench``
+measures the lockstep loop over these to get the floor the real lockstep is compared with.
 """
 from __future__ import annotations
 
@@ -11,12 +12,13 @@ import argparse
 import signal
 import sys
 
+from bus import FIFO, open_bus, topics
 from bus import messages as m
-from bus import open_bus
-from bus.robot_link import BundleLink
+from bus.frames import pack
+from bus.robot_link import END_OF_RUN_BUNDLE
 
-TX = [m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
-      m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(0, 0, 0))]
+TX = pack([m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
+           m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(0, 0, 0))])
 
 
 def main() -> int:
@@ -26,19 +28,18 @@ def main() -> int:
     p.add_argument("--connect", required=True)
     a = p.parse_args()
     stop = []
-    link = BundleLink(open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect), a.robot_id)
-
-    def on_stop(_reason: str) -> None:
-        stop.append(1)
-        link.wake()
-    signal.signal(signal.SIGTERM, lambda *_: on_stop("SIGTERM"))
-    try:
-        link.open(on_stop)
+    with open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect) as bus:
+        rx = bus.subscribe(topics.robot_rx(a.robot_id), FIFO, depth=64)
+        signal.signal(signal.SIGTERM, lambda *_: (stop.append(1), rx.wake()))
+        bus.declare_token(topics.robot_alive(a.robot_id))
+        tx = topics.robot_tx(a.robot_id)
         while not stop:
-            if link.recv(link.recv_timeout_s):
-                link.send(TX)
-    finally:
-        link.close()
+            item = rx.recv(None)
+            if item is None:
+                continue
+            if item[1] == END_OF_RUN_BUNDLE:
+                break
+            bus.publish(tx, TX)
     return 0
 
 
