@@ -20,7 +20,6 @@ callback subscriber hangs the interpreter at exit.
 from __future__ import annotations
 
 import json
-import socket
 import threading
 import time
 from typing import Callable
@@ -35,6 +34,7 @@ _LOCAL = zenoh.Locality.SESSION_LOCAL
 
 def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
     """A loopback TCP endpoint on a port the kernel says is free now."""
+    import socket                    # here: robots never need it, and it costs them ~10 ms at start
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return f"tcp/{host}:{s.getsockname()[1]}"
@@ -51,6 +51,7 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS) -> z
     conf.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     conf.insert_json5("transport/unicast/lowlatency", "true")     # needs QoS off
     conf.insert_json5("transport/unicast/qos/enabled", "false")
+    conf.insert_json5("transport/shared_memory/enabled", "false")  # bundles are far below its 3 KB threshold
     where = "listen/endpoints" if mode == "router" else "connect/endpoints"
     conf.insert_json5(where, json.dumps([endpoint]))
     if mode != "router":

@@ -136,9 +136,29 @@ def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *,
     return cmd
 
 
+FIRMWARE_PACKAGES = ("bus", "firmware_py")
+
+
+def precompile_firmware() -> None:
+    """Byte-compile what a robot process imports, once, into the usual __pycache__ folders (as
+    any import does unless PYTHONDONTWRITEBYTECODE is set; with it set, every one of a hundred
+    robots would compile the same sources again: ~0.1 s of CPU each). Cheap when up to date."""
+    import compileall
+    import importlib.util
+    for name in FIRMWARE_PACKAGES:
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.submodule_search_locations:
+            for where in spec.submodule_search_locations:
+                try:
+                    compileall.compile_dir(where, quiet=2)
+                except OSError:          # a read-only install: robots compile as they import
+                    pass
+
+
 def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,
                  external: frozenset[int] = frozenset()) -> list[RobotProcess]:
     log_dir.mkdir(parents=True, exist_ok=True)
+    precompile_firmware()
     robots = []
     for i in range(sc.run.robots):
         if i in external:
@@ -146,7 +166,7 @@ def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,
         path = log_dir / f"robot_{i}.log"
         with open(path, "wb") as log:
             proc = subprocess.Popen(firmware_command(sc, i, run_id, endpoint), stdin=subprocess.DEVNULL,
-                                    stdout=log, stderr=subprocess.STDOUT, close_fds=True)
+                                    stdout=log, stderr=subprocess.STDOUT, close_fds=False)   # fds are CLOEXEC (Python, Rust): vfork, 15x cheaper
         robots.append(RobotProcess(i, proc, path))
     return robots
 
