@@ -44,7 +44,8 @@ class Host:
     def __init__(self, sim: Simulator, transport: HostTransport, *, control_hz: float, duration_s: float, clock: str,
                  deadline_s: float = 2.0, join_timeout_s: float = 30.0, realtime_tolerance_s: float = 0.1,
                  progress: Callable[[float, float], None] | None = None,
-                 log: Callable[[str], None] | None = None) -> None:
+                 log: Callable[[str], None] | None = None,
+                 on_tick: Callable[[int, Simulator], None] | None = None) -> None:
         self.sim, self.transport = sim, transport
         self.n = sim.n
         self.control_dt = 1.0 / control_hz
@@ -53,6 +54,7 @@ class Host:
         self.clock, self.deadline_s, self.join_timeout_s = clock, deadline_s, join_timeout_s
         self.progress = progress or (lambda t, d: None)
         self.log = log or (lambda s: None)
+        self.on_tick = on_tick         # called after each tick's bundles are out (observers: recorders)
         self._lock = threading.Lock()
         self._joined: set[int] = set()
         self._gone: list[int] = []           # tokens that vanished, not yet handled by the loop
@@ -153,6 +155,8 @@ class Host:
         live = set(np.flatnonzero(self.sim.alive).tolist())
         for rid in sorted(live):
             self.transport.send(rid, bundles[rid])
+        if self.on_tick is not None:
+            self.on_tick(tick, self.sim)
         return live
 
     def _run_lockstep(self) -> None:

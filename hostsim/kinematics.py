@@ -72,9 +72,16 @@ def diff_drive_steps(theta_rad: np.ndarray, wheel_vel: np.ndarray, wheel_radius_
     dtheta = (omega * dt_s).reshape(n_steps, -1)
     chord = v.reshape(n_steps, -1) * dt_s * np.sinc(dtheta / TWO_PI)
     theta = np.empty_like(dtheta)
-    mid = np.empty_like(dtheta)
+    mid = 0.5 * dtheta                       # + th below (commutative: th + 0.5 dtheta as there)
     th = np.asarray(theta_rad, dtype=np.float64)
+    pi = math.pi
     for k in range(n_steps):                 # the heading chain, wrapped each substep as there
-        np.add(th, 0.5 * dtheta[k], out=mid[k])
-        th = theta[k] = wrap_angle(th + dtheta[k])
+        mid[k] += th
+        w = theta[k]
+        np.add(th, dtheta[k], out=w)         # wrap_angle(th + dtheta), written in place:
+        w += pi                              #   mod(x + pi, 2 pi) - pi, then -pi -> pi
+        np.mod(w, TWO_PI, out=w)
+        w -= pi
+        w[w <= -pi] += TWO_PI
+        th = w
     return chord * np.cos(mid), chord * np.sin(mid), theta

@@ -42,6 +42,37 @@ def robot_rngs(seed: int, n: int, stream: int) -> list[np.random.Generator]:
 
 
 @dataclass
+class TickReadings:
+    """What the robots' devices reported at one control tick (``Simulator.last``, replaced every
+    ``sense``; for observers such as recorders: read it, never keep or change it). RAB readings
+    of all robots in one piece: robot i's are [start[i], start[i] + rab_counts[i]) of rab_ids,
+    rab_ranges_m, rab_bearings_rad (after injected faults); proximity_m (N, beams);
+    radio[dst]: the (src, payload) copies delivered to each robot this tick."""
+    tick: int
+    t_s: float
+    rab_ids: np.ndarray
+    rab_ranges_m: np.ndarray
+    rab_bearings_rad: np.ndarray
+    rab_counts: np.ndarray
+    proximity_m: np.ndarray
+    radio: list
+
+    @property
+    def rab_starts(self) -> np.ndarray:
+        return np.cumsum(self.rab_counts) - self.rab_counts
+
+
+def _flatten_rab(per_robot: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per-robot (ids, ranges, bearings) readings as read_flat's four arrays."""
+    counts = np.array([len(ids) for ids, _, _ in per_robot], dtype=np.int64)
+    if not per_robot or not counts.sum():
+        return np.zeros(0, np.int64), np.zeros(0), np.zeros(0), counts
+    return (np.concatenate([np.asarray(x[0], np.int64) for x in per_robot]),
+            np.concatenate([np.asarray(x[1], float) for x in per_robot]),
+            np.concatenate([np.asarray(x[2], float) for x in per_robot]), counts)
+
+
+@dataclass
 class Counters:
     radio_broadcasts: int = 0    # broadcasts handed to radio modules (copies: RadioChannel.stats)
     malformed: int = 0           # robot frames that failed to decode, dropped
@@ -88,6 +119,8 @@ class Simulator:
         self._sensor_clean = sensor_link.is_clean   # no impairment: items pass the link at once
         self._motor_clean = motor_link.is_clean
         self._outbox: list[tuple[int, bytes]] = []  # radio packets handed over, not yet on air
+        self._last_delivered: list = [[] for _ in range(n)]
+        self.last: TickReadings | None = None       # the last sense's readings, for observers
         self.counters = Counters()
         self.robot_overruns = np.zeros(n, dtype=np.int64)   # as each robot's last TICK_DONE reported
         self.telemetry = np.full((n, 0), np.nan)   # latest value of each app telemetry channel (set_telemetry)
@@ -102,15 +135,17 @@ class Simulator:
             faults.update(self.t_s, self)
         n, t, alive = self.n, self.t_s, self.alive
         if faults is None:
-            rab_data, rab_off = encode_rab_all(*self.rab.read_flat(self.poses, self.world, self.rab_rngs, alive=alive),
-                                               anonymous=self.anonymous_rab)
+            readings = self.rab.read_flat(self.poses, self.world, self.rab_rngs, alive=alive)
+            rab_data, rab_off = encode_rab_all(*readings, anonymous=self.anonymous_rab)
             rab = [rab_data[rab_off[i]:rab_off[i + 1]] for i in range(n)]
         else:
-            rab = [encode_rab(ids, ranges, bearings, self.anonymous_rab) for ids, ranges, bearings
-                   in faults.rab(self.rab.read(self.poses, self.world, self.rab_rngs, alive=alive))]
-        prox_data, prox_size = encode_proximity_all(
-            self.prox.read(self.poses, self.world, self.spec.body_radius_m, self.prox_rngs))
+            per_robot = faults.rab(self.rab.read(self.poses, self.world, self.rab_rngs, alive=alive))
+            rab = [encode_rab(ids, ranges, bearings, self.anonymous_rab) for ids, ranges, bearings in per_robot]
+            readings = _flatten_rab(per_robot)
+        prox = self.prox.read(self.poses, self.world, self.spec.body_radius_m, self.prox_rngs)
+        prox_data, prox_size = encode_proximity_all(prox)
         radio = self._radio_frames()
+        self.last = TickReadings(tick, self.t_s, *readings, prox, self._last_delivered)
         heartbeat = self.t_s - self._last_heartbeat_s >= HEARTBEAT_PERIOD_S - 1e-9
         if heartbeat:
             self._last_heartbeat_s = self.t_s
@@ -186,7 +221,7 @@ class Simulator:
     def _radio_frames(self) -> list[bytes]:
         """Each robot's RADIO_RX frames: the copies the radio channel has due by now (in range
         when sent, through the channel's impairments), ids preserved, in a deterministic order."""
-        due = self.radio.deliver(self.t_s)
+        due = self._last_delivered = self.radio.deliver(self.t_s)
         cache: dict[tuple[int, bytes], bytes] = {}
         out = []
         for dst, items in enumerate(due):

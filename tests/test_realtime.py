@@ -119,3 +119,17 @@ def test_realtime_robot_steps_on_each_bundle_with_the_hosts_time_and_counts_skip
         host.publish(topics.robot_rx(0), END_OF_RUN_BUNDLE)
         th.join(5)
     assert not th.is_alive() and rt.stop_reason == "end of run"
+
+
+def test_observers_see_each_ticks_readings(run):
+    seen = []
+    from tools.launcher import run_scenario
+    from tools.scenario import load_scenario
+    import tempfile
+    from pathlib import Path
+    with tempfile.TemporaryDirectory() as d:
+        run_scenario(load_scenario("polygon", [], {"run.robots": 3, "run.duration_s": 1.0}), Path(d), log=lambda s: None,
+                     on_tick=lambda k, sim: seen.append((k, sim.last.tick, sim.last.rab_counts.tolist(),
+                                                         sim.last.proximity_m.shape, len(sim.last.radio))))
+    assert [s[0] for s in seen] == list(range(10)) and all(s[0] == s[1] for s in seen)
+    assert seen[0][2] == [2, 2, 2] and seen[0][3] == (3, 8) and seen[0][4] == 3

@@ -238,11 +238,13 @@ def _channel_summary(st: dict) -> dict:
 
 def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                  external: frozenset[int] = frozenset(), record_can: bool = False,
-                 on_joined=None) -> RunOutcome:
+                 on_joined=None, on_tick=None) -> RunOutcome:
     """Run ``sc`` to its end (or until Ctrl-C) and write the results folder ``out_dir``.
     Robots in ``external`` are not spawned: the host waits for firmwares the user starts (with
     the printed command), as with a board on a bench or a firmware under a debugger.
-    ``on_joined(robots)`` is called with the robot processes once all have joined."""
+    ``on_joined(robots)`` is called with the robot processes once all have joined, and
+    ``on_tick(tick, sim)`` after each control tick's sensor bundles are out (``sim.last`` holds
+    what the devices reported; an observer reads, never changes, the simulator)."""
     bad = sorted(k for k in external if not 0 <= k < sc.run.robots)
     if bad:
         raise ValueError(f"--external {bad[0]}: robot ids are 0..{sc.run.robots - 1}")
@@ -261,7 +263,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
             join_timeout = EXTERNAL_JOIN_TIMEOUT_S if external else sc.run.join_timeout_s
             host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
                         clock=sc.run.clock, deadline_s=sc.run.deadline_s, join_timeout_s=join_timeout,
-                        realtime_tolerance_s=sc.run.realtime_tolerance_s, progress=progress, log=log)
+                        realtime_tolerance_s=sc.run.realtime_tolerance_s, progress=progress, log=log,
+                        on_tick=on_tick)
             for k in sorted(external):
                 log(f"waiting for external robot {k}; start it with:\n  "
                     + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False)))
