@@ -133,3 +133,17 @@ def test_observers_see_each_ticks_readings(run):
                                                          sim.last.proximity_m.shape, len(sim.last.radio))))
     assert [s[0] for s in seen] == list(range(10)) and all(s[0] == s[1] for s in seen)
     assert seen[0][2] == [2, 2, 2] and seen[0][3] == (3, 8) and seen[0][4] == 3
+
+
+def test_robots_run_below_the_host():
+    """The simulator stands in for physics: on a loaded machine a robot overruns, the world does not lag."""
+    import os
+    import tempfile
+    from pathlib import Path
+    from tools.launcher import ROBOT_NICE, run_scenario
+    from tools.scenario import load_scenario
+    seen = []
+    with tempfile.TemporaryDirectory() as d:
+        run_scenario(load_scenario("polygon", [], {"run.robots": 2, "run.duration_s": 0.5}), Path(d), log=lambda s: None,
+                     on_joined=lambda robots: seen.extend(os.getpriority(os.PRIO_PROCESS, r.proc.pid) for r in robots))
+    assert seen == [min(19, os.getpriority(os.PRIO_PROCESS, 0) + ROBOT_NICE)] * 2

@@ -155,6 +155,18 @@ def precompile_firmware() -> None:
                     pass
 
 
+ROBOT_NICE = 10     # robots run below the host: the simulator stands in for physics, which never
+                    # waits; on a loaded machine a robot overruns rather than the world lagging
+
+
+def _below_the_host(pid: int) -> None:
+    """Lower a freshly spawned robot's scheduling priority (its threads, created later, inherit it)."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, min(19, os.getpriority(os.PRIO_PROCESS, 0) + ROBOT_NICE))
+    except OSError:
+        pass
+
+
 def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,
                  external: frozenset[int] = frozenset()) -> list[RobotProcess]:
     log_dir.mkdir(parents=True, exist_ok=True)
@@ -167,6 +179,7 @@ def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,
         with open(path, "wb") as log:
             proc = subprocess.Popen(firmware_command(sc, i, run_id, endpoint), stdin=subprocess.DEVNULL,
                                     stdout=log, stderr=subprocess.STDOUT, close_fds=False)   # fds are CLOEXEC (Python, Rust): vfork, 15x cheaper
+        _below_the_host(proc.pid)
         robots.append(RobotProcess(i, proc, path))
     return robots
 
