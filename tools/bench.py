@@ -9,6 +9,8 @@ Sections (each prints its figures as it goes; ``--json`` prints them all as one 
     machine where absolute figures do not.
   * realtime - fish-unification (120 robots) in real time: did the host keep the wall clock
     (lag, slips, robot overruns: metrics.json's "realtime").
+  * quality - real time against lockstep on the same scenario and seed: collisions, closest
+    approach (a scenario without collisions in lockstep should have none in real time).
   * can - polygon on --bus can against the same run on zenoh, and the CAN hub's aggregate
     frame rate with its timing model on.
   * startup - one robot process: spawn to its liveliness token and its resident memory
@@ -159,6 +161,28 @@ def realtime_section(name: str = REALTIME_CASE[0], duration_s: float = REALTIME_
     return row
 
 
+QUALITY_CASES = (("polygon", {"robots": 6, "seed": 5, "duration_s": 40.0}),
+                 ("fish-maintenance", {"duration_s": 60.0}))
+
+
+def quality_section(cases=QUALITY_CASES, say=print) -> list[dict]:
+    """Real time against lockstep on the same scenario and seed: what the robots' timing costs
+    the control (collisions, closest approach, formation error)."""
+    rows = []
+    for name, cli in cases:
+        row = {"scenario": name, **cli}
+        for clock in ("lockstep", "realtime"):
+            m = run_builtin(name, clock=clock, **cli)
+            row[clock] = {k: m.get(k) for k in ("collisions", "min_pair_distance_m", "formation_error_final",
+                                                 "lattice_quality_final", "realtime")}
+        rows.append(row)
+        lo, rt = row["lockstep"], row["realtime"]
+        say(f"quality: {name} {cli}: collisions lockstep {lo['collisions']}, real time {rt['collisions']}; "
+            f"closest {lo['min_pair_distance_m']:.3f} / {rt['min_pair_distance_m']:.3f} m"
+            + (f"; real time {'kept' if rt['realtime']['kept'] else 'NOT KEPT'}" if rt["realtime"] else ""))
+    return rows
+
+
 def can_section(say=print) -> dict:
     name, robots, duration = CAN_CASE
     z = run_builtin(name, robots=robots, duration_s=duration)
@@ -214,7 +238,7 @@ def startup_section(say=print) -> dict:
     return {"robot_startup_ms": ms, "robot_rss_mb": mb}
 
 
-SECTIONS = ("lockstep", "realtime", "can", "startup")
+SECTIONS = ("lockstep", "realtime", "quality", "can", "startup")
 
 
 def main(sections=SECTIONS, as_json: bool = False, realtime_s: float = REALTIME_CASE[1],
@@ -225,6 +249,8 @@ def main(sections=SECTIONS, as_json: bool = False, realtime_s: float = REALTIME_
         out["lockstep"] = lockstep_section(say=say)
     if "realtime" in sections:
         out["realtime"] = [realtime_section(duration_s=realtime_s, robots=n, say=say) for n in (realtime_robots or [None])]
+    if "quality" in sections:
+        out["quality"] = quality_section(say=say)
     if "can" in sections:
         out["can"] = can_section(say=say)
     if "startup" in sections:
