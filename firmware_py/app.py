@@ -142,7 +142,11 @@ def register(cls: type[App]) -> type[App]:
 
 
 def get_app(name: str) -> type[App]:
-    from . import apps  # noqa: F401  (importing the package registers the built-in apps)
+    """The app class called ``name``: a registered one, or a built-in one, imported now (only
+    that one: a robot process imports the app it runs and no other)."""
+    from . import apps
+    if name not in APPS and not apps.load(name):
+        apps.load_all()
     try:
         return APPS[name]
     except KeyError:
