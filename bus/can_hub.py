@@ -1,13 +1,20 @@
 """A virtual CAN hub: N independent classic CAN channels, timed like real buses, reached through
-the socketcand protocol (so python-can's stock ``socketcand`` interface connects to it).
+the socketcand protocol (so python-can's stock ``socketcand`` interface connects to it) or through
+shoal's binary mode of it (python-can interface ``shoal``, bus.can_interface).
 
 One channel per robot (``robot0``, ``robot1``, ...). A firmware process opens its robot's bus with::
 
+    can.Bus(interface="shoal", channel="robot3", host="127.0.0.1", port=hub.port)       # or
     can.Bus(interface="socketcand", channel="robot3", host="127.0.0.1", port=hub.port)
 
 and pointing it at a real socketcand daemon serving a real ``can0`` is a configuration change.
 The host simulator, which lives in the hub's process, emulates the devices of every channel through
 in-process endpoints (``hub.attach("robot3")``) instead of a TCP socket each.
+
+Modules: bus.can_model (the timing and arbitration model, wall-clock or emulated time),
+bus.can_wire (the text and binary wire formats), bus.can_interface (the python-can interface
+``shoal``), bus.can_bench (benchmarks); this one holds the server, the endpoints, captures and
+the command line.
 
 Protocol (server side of socketcand's raw mode, matching python-can 4.6's client exactly):
   * on connect the hub sends ``< hi >``; the client sends ``< open CH >`` -> ``< ok >`` and
@@ -21,22 +28,26 @@ Protocol (server side of socketcand's raw mode, matching python-can 4.6's client
     ``< echo >`` is answered ``< echo >``.
   * hub -> client: ``< frame ID SEC.USEC HEXDATA >``, id as 3 hex digits (standard) or 8
     (extended), data contiguous upper-case hex (empty for DLC 0), exactly as socketcand prints it.
+  * ``< binmode >`` instead of ``< rawmode >`` (shoal's, not socketcand's) -> ``< ok >``, then
+    fixed-size binary records both ways, many per write (bus.can_wire); frames may follow the
+    ``< ok >`` at once. Same channel, same model, same statistics: only the encoding differs.
   * Like socketcand over a SocketCAN raw socket (CAN_RAW_RECV_OWN_MSGS off), a node does not
     receive its own frames back; every other node on the channel (other clients, endpoints) does.
   * Anything else (unknown or out-of-state command, bad hex, bad id, DLC > 8, byte count not
-    matching DLC, text outside ``< >``, an unterminated message over 4 KiB) is counted in
-    ``stats()["malformed"]`` and ignored. Nothing is answered in raw mode (socketcand answers an
-    unknown command with ``< error unknown command >``, which python-can's client cannot parse
-    and turns into a CanError). A client that disconnects, even abruptly, only loses its own queue.
+    matching DLC, text outside ``< >``, an unterminated message over 4 KiB; in binary mode a
+    record with bad flags, id, DLC or padding) is counted in ``stats()["malformed"]`` and
+    ignored. Nothing is answered in raw mode (socketcand answers an unknown command with
+    ``< error unknown command >``, which python-can's client cannot parse and turns into a
+    CanError). A client that disconnects, even abruptly, only loses its own queue.
   * Timestamps differ from a real socketcand's, which are the kernel's receive time in epoch
-    seconds (SO_TIMESTAMP): here they are the emulated end of transmission on the monotonic clock
-    (below). Firmware should use them for intervals only.
+    seconds (SO_TIMESTAMP): here they are the emulated end of transmission, on the monotonic
+    clock or in emulated seconds (below). Firmware should use them for intervals only.
 
 **Classic CAN only**: python-can's socketcand client has no CAN FD (and no RTR flag), so neither
 travels this path; ODrive Get_* RTR requests cannot be carried (the catalogue streams cyclic
 frames instead).
 
-Timing model (per channel, at its bitrate):
+Timing model (per channel, at its bitrate; bus.can_model has the rules):
   * a frame holds the bus ``can_timing.frame_bits(dlc, extended, stuffing) / bitrate`` seconds
     (``stuffing`` "worst" by default: 270 us for 8 bytes at 500 kbit/s);
   * each node (a TCP client or an endpoint) has a FIFO transmit queue of ``tx_queue_len`` frames;
@@ -48,13 +59,17 @@ Timing model (per channel, at its bitrate):
     extension bits); equal ids go first come, first served. Transmission is not preemptive;
   * a frame is delivered to the other nodes when its transmission ends; the timestamp in
     ``< frame ... >`` (and in endpoints' ``CanFrame.timestamp`` and in captures) is that instant.
-  * The hub's clock is ``time.monotonic()`` (the asyncio loop's clock), so timestamps are
-    comparable with ``time.monotonic()`` in any process on this machine, not with the epoch.
-    Transmissions are scheduled with asyncio timers (no busy waiting); the loop uses an epoll
-    selector whose waits are made microsecond-precise (epoll alone rounds up to 1 ms), and the
-    hub's thread asks Linux for a 1 us timer slack (default 50 us). The schedule
-    is kept in emulated time: if the loop wakes late, the frames that ended meanwhile are delivered
-    at once with their exact end-of-transmission timestamps, so a late loop does not cost capacity.
+  * ``clock="wall"`` (the default; real-time runs): the hub's clock is ``time.monotonic()`` (the
+    asyncio loop's clock), so timestamps are comparable with ``time.monotonic()`` in any process
+    on this machine, not with the epoch. Transmissions are scheduled with asyncio timers (no busy
+    waiting); the loop uses an epoll selector whose waits are made microsecond-precise (epoll
+    alone rounds up to 1 ms), and the hub's thread asks Linux for a 1 us timer slack (default
+    50 us). The schedule is kept in emulated time: if the loop wakes late, the frames that ended
+    meanwhile are delivered at once with their exact end-of-transmission timestamps, so a late
+    loop does not cost capacity. ``stats()["late_s"]`` says how late deliveries were.
+  * ``clock="emulated"`` (lockstep): the same schedule as a discrete-event simulation in emulated
+    seconds, delivered without waiting for the wall clock; a node's frames are enqueued at its
+    present (the end of the last frame it heard, or the instant an endpoint names with ``at``).
 
 Statistics per channel (``stats()``, JSON-safe): frames, bits, busy time, bus load (busy time /
 elapsed), queueing delay from enqueue to end of transmission (mean, p99 to within 2 %, max), frames
@@ -63,7 +78,7 @@ writes a channel's traffic as a candump ``.log`` (``(timestamp) robot0 02D#...``
 ``can.LogReader``, ``can.Player`` and ``cantools decode bus/shoal.dbc``.
 
 Run standalone: ``python -m bus.can_hub --port 29536`` (serves until Ctrl-C), or
-``python -m bus.can_hub --bench`` (round-trip latency and throughput through the hub).
+``python -m bus.can_hub --bench`` (latency and aggregate throughput through the hub).
 """
 from __future__ import annotations
 
@@ -72,7 +87,6 @@ import asyncio
 import concurrent.futures
 import json
 import logging
-import math
 import queue
 import re
 import select
@@ -81,38 +95,21 @@ import signal
 import socket
 import threading
 import time
-from collections import deque
-from typing import Callable, Iterable, NamedTuple
+from typing import Callable, Iterable
 
-from .can_timing import MAX_DLC, STUFFING_MODES, frame_bits
+from .can_model import CLOCKS, EMULATED, WALL, CanFrame, Channel, Node, Pending, arbitration_key
+from .can_timing import MAX_DLC, STUFFING_MODES
+from .can_wire import BINMODE, MAX_MESSAGE, parse_send, unpack_tx
+
+__all__ = ["CanHub", "CanFrame", "Endpoint", "Recording", "arbitration_key", "bench",
+           "bench_throughput", "DEFAULT_PORT", "WALL", "EMULATED"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_PORT = 29536                     # socketcand's default port
 _CHANNEL_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]{0,31}$")
-_HEX = frozenset(b"0123456789abcdefABCDEF")
-_MAX_MESSAGE = 4096                      # an unterminated message longer than this is discarded
 _CLIENT_WRITE_LIMIT = 1 << 20            # a client not reading: frames past 1 MiB of backlog dropped
 _HELD_LIMIT = 4096                       # frames held for a client during its handshake
-
-
-class CanFrame(NamedTuple):
-    """A frame as an endpoint receives it. ``timestamp``: end of its transmission (monotonic)."""
-    can_id: int
-    data: bytes
-    timestamp: float
-    is_extended_id: bool = False
-    sender: str = ""
-    channel: str = ""
-
-
-def arbitration_key(can_id: int, extended: bool) -> int:
-    """A number ordering frames as CAN arbitration does (smaller wins): the 11 base-id bits, then
-    SRR/RTR and IDE (a standard data frame beats an extended frame of the same base id), then the
-    18 extension bits."""
-    if extended:
-        return ((can_id >> 18) << 19) | (1 << 18) | (can_id & 0x3FFFF)
-    return can_id << 19
 
 
 # ------------------------------------------------------------------------------------ internals
@@ -142,108 +139,8 @@ def _reduce_timer_slack() -> None:
         pass
 
 
-class _Pending:
-    __slots__ = ("order", "can_id", "data", "ext", "enq", "node", "dur", "bits", "start", "end")
-
-    def __init__(self, order, can_id, data, ext, enq, node, bits, dur):
-        self.order = order
-        self.can_id = can_id
-        self.data = data
-        self.ext = ext
-        self.enq = enq
-        self.node = node
-        self.bits = bits
-        self.dur = dur
-        self.start = 0.0
-        self.end = 0.0
-
-
-class _DelayHistogram:
-    """Mean, max and p99 of queueing delays: geometric bins 2 % wide from 1 us."""
-    __slots__ = ("n", "total", "max", "bins")
-    _LOG = math.log(1.02)
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.total = 0.0
-        self.max = 0.0
-        self.bins: dict[int, int] = {}
-
-    def add(self, d: float) -> None:
-        self.n += 1
-        self.total += d
-        if d > self.max:
-            self.max = d
-        b = 0 if d < 1e-6 else int(math.log(d * 1e6) / self._LOG) + 1
-        self.bins[b] = self.bins.get(b, 0) + 1
-
-    def quantile(self, q: float) -> float:
-        if not self.n:
-            return 0.0
-        target, acc = q * self.n, 0
-        for b in sorted(self.bins):
-            acc += self.bins[b]
-            if acc >= target:
-                return min(self.max, 1e-6 * math.exp(b * self._LOG)) if b else 1e-6
-        return self.max
-
-    def as_dict(self) -> dict:
-        return {"mean": self.total / self.n if self.n else 0.0, "p99": self.quantile(0.99),
-                "max": self.max, "n": self.n}
-
-
-class _Node:
-    """A station on a channel: it transmits through its FIFO queue and hears the others' frames."""
-    kind = "node"
-
-    def __init__(self, hub: "CanHub", channel: "_Channel", name: str) -> None:
-        self.hub = hub
-        self.channel = channel
-        self.name = name
-        self.txq: deque[_Pending] = deque()
-        self.enqueued = 0        # frames accepted into the transmit queue
-        self.sent = 0            # frames transmitted
-        self.dropped = 0         # frames refused: transmit queue full
-        self.first_drop: float | None = None
-        self.discarded = 0       # frames still queued when the node left
-        self.received = 0        # frames delivered to it
-        self.rx_dropped = 0      # frames it could not take (slow reader, full queue)
-        self.delay = _DelayHistogram()
-        self.connected = True
-
-    def submit(self, can_id: int, data: bytes, ext: bool, now: float) -> bool:
-        ch = self.channel
-        if not self.connected:
-            return False
-        if len(self.txq) >= self.hub.tx_queue_len:
-            self.dropped += 1
-            if self.first_drop is None:
-                self.first_drop = now
-            return False
-        bits = ch.frame_bits(can_id, data, ext)
-        self.hub._order += 1
-        self.txq.append(_Pending((arbitration_key(can_id, ext) << 40) | self.hub._order,
-                                 can_id, data, ext, now, self, bits, bits / ch.bitrate))
-        self.enqueued += 1
-        ch.kick()
-        return True
-
-    def deliver(self, f: _Pending, line: bytes) -> None:
-        raise NotImplementedError
-
-    def flush(self) -> None:
-        pass
-
-    def stats(self) -> dict:
-        return {"kind": self.kind, "connected": self.connected, "enqueued": self.enqueued,
-                "sent": self.sent, "dropped": self.dropped, "first_drop_s": self.first_drop,
-                "discarded": self.discarded,
-                "received": self.received, "rx_dropped": self.rx_dropped,
-                "queued": len(self.txq), "delay_s": self.delay.as_dict()}
-
-
 class _Recording:
-    def __init__(self, channel: "_Channel", path) -> None:
+    def __init__(self, channel: Channel, path) -> None:
         import can   # python-can's candump writer (the hub side only)
         self.channel = channel
         self.path = str(path)
@@ -251,7 +148,7 @@ class _Recording:
         self._msg = can.Message
         self.frames = 0
 
-    def write(self, f: _Pending) -> None:
+    def write(self, f: Pending) -> None:
         self.writer.on_message_received(self._msg(
             timestamp=f.end, arbitration_id=f.can_id, is_extended_id=f.ext, data=f.data,
             channel=self.channel.name, is_rx=True))
@@ -261,165 +158,23 @@ class _Recording:
         self.writer.stop()
 
 
-class _Channel:
-    def __init__(self, hub: "CanHub", name: str, bitrate: int) -> None:
-        self.hub = hub
-        self.name = name
-        self.bitrate = bitrate
-        self.nodes: list[_Node] = []
-        self.departed: list[_Node] = []
-        self.current: _Pending | None = None
-        self.bus_free = 0.0
-        self.timer: asyncio.TimerHandle | None = None
-        self.kicked = False
-        self.recordings: list[_Recording] = []
-        self._bits_cache: dict[tuple[int, bool], int] = {}
-        self.reset_stats()
-
-    def reset_stats(self) -> None:
-        self.t0 = self.hub._loop.time() if self.hub._loop else time.monotonic()
-        self.frames = 0
-        self.bits = 0
-        self.busy = 0.0
-        self.by_id: dict[str, int] = {}
-        self.delay = _DelayHistogram()
-        for n in self.nodes:
-            n.enqueued = n.sent = n.dropped = n.discarded = n.received = n.rx_dropped = 0
-            n.first_drop = None
-            n.delay = _DelayHistogram()
-        self.departed.clear()
-
-    def frame_bits(self, can_id: int, data: bytes, ext: bool) -> int:
-        if self.hub.stuffing == "exact":
-            return frame_bits(len(data), ext, "exact", can_id=can_id, data=data)
-        key = (len(data), ext)
-        b = self._bits_cache.get(key)
-        if b is None:
-            b = self._bits_cache[key] = frame_bits(len(data), ext, self.hub.stuffing)
-        return b
-
-    # -- scheduling
-    def kick(self) -> None:
-        if self.current is None and not self.kicked:
-            self.kicked = True
-            self.hub._loop.call_soon(self.advance)
-
-    def advance(self) -> None:
-        """Bring the channel up to the present: finish every transmission that ended, run
-        arbitration at each idle instant, and set a timer for the frame now on the wire."""
-        if self.timer is not None:
-            self.timer.cancel()
-            self.timer = None
-        self.kicked = False
-        loop = self.hub._loop
-        now = loop.time()
-        while True:
-            cur = self.current
-            if cur is not None:
-                if cur.end > now:
-                    self.timer = loop.call_at(cur.end, self.advance)
-                    break
-                self.current = None
-                self.bus_free = cur.end
-                self._complete(cur)
-            t = self.bus_free
-            best = None
-            earliest = math.inf
-            for node in self.nodes:
-                if node.txq:
-                    f = node.txq[0]
-                    if f.enq <= t:
-                        if best is None or f.order < best.order:
-                            best = f
-                    elif f.enq < earliest:
-                        earliest = f.enq
-            if best is None:
-                if earliest == math.inf:
-                    self.hub._notify_idle()
-                    break
-                t = earliest                   # the bus was idle: the next frame starts on arrival
-                for node in self.nodes:
-                    if node.txq:
-                        f = node.txq[0]
-                        if f.enq <= t and (best is None or f.order < best.order):
-                            best = f
-            best.node.txq.popleft()
-            best.start = t
-            best.end = t + best.dur
-            self.current = best
-        self.hub._flush()
-
-    def _complete(self, f: _Pending) -> None:
-        self.frames += 1
-        self.bits += f.bits
-        self.busy += f.dur
-        key = f"0x{f.can_id:08X}" if f.ext else f"0x{f.can_id:03X}"
-        self.by_id[key] = self.by_id.get(key, 0) + 1
-        d = f.end - f.enq
-        self.delay.add(d)
-        sender = f.node
-        sender.sent += 1
-        sender.delay.add(d)
-        line = None
-        for node in self.nodes:
-            if node is not sender:
-                if line is None and node.kind == "tcp":
-                    line = b"< frame %s %.6f %s >" % (
-                        (b"%08X" if f.ext else b"%03X") % f.can_id, f.end, f.data.hex().upper().encode())
-                node.deliver(f, line)
-        for rec in self.recordings:
-            rec.write(f)
-
-    # -- membership
-    def add(self, node: _Node) -> None:
-        self.nodes.append(node)
-
-    def remove(self, node: _Node) -> None:
-        if node in self.nodes:
-            self.nodes.remove(node)
-            node.discarded += len(node.txq)
-            node.txq.clear()
-            node.connected = False
-            self.departed.append(node)
-
-    def idle(self) -> bool:
-        return self.current is None and not any(n.txq for n in self.nodes)
-
-    def stats(self) -> dict:
-        self.advance()
-        now = self.hub._loop.time()
-        busy = self.busy
-        if self.current is not None and self.current.start < now:
-            busy += min(now, self.current.end) - self.current.start
-        elapsed = max(now - self.t0, 1e-9)
-        nodes: dict[str, dict] = {}
-        for n in self.departed + self.nodes:
-            nodes[n.name] = n.stats()
-        return {
-            "bitrate": self.bitrate, "elapsed_s": elapsed, "frames": self.frames, "bits": self.bits,
-            "busy_s": busy, "load": min(1.0, busy / elapsed),
-            "delay_s": self.delay.as_dict(),
-            "dropped": sum(n["dropped"] for n in nodes.values()),
-            "drops": {k: v["dropped"] for k, v in nodes.items() if v["dropped"]},
-            "queued": sum(len(n.txq) for n in self.nodes) + (self.current is not None),
-            "frames_by_id": dict(sorted(self.by_id.items())),
-            "nodes": nodes,
-        }
+_HELLO, _OPEN, _RAW, _BIN = "hello", "open", "raw", "bin"
 
 
-class _TcpNode(_Node, asyncio.Protocol):
-    """One socketcand client connection (a node once it has opened a channel)."""
+class _TcpNode(Node, asyncio.Protocol):
+    """One client connection (a node once it has opened a channel): socketcand's text raw mode,
+    or shoal's binary mode."""
     kind = "tcp"
 
     def __init__(self, hub: "CanHub") -> None:   # noqa: super().__init__ deferred until open
         self.hub = hub
         self.channel = None
         self.name = ""
-        self.state = "hello"
+        self.state = _HELLO
         self.transport: asyncio.Transport | None = None
         self.buf = bytearray()
-        self.out: list[bytes] = []
-        self.held: list[bytes] | None = None     # frames heard during the handshake
+        self.out: list[Pending] = []
+        self.held: list[Pending] | None = None   # text mode: frames heard during the handshake
         self.arm_timer: asyncio.TimerHandle | None = None
         self.malformed = 0
         self.connected = True
@@ -448,11 +203,15 @@ class _TcpNode(_Node, asyncio.Protocol):
         self.transport = None
 
     def data_received(self, data: bytes) -> None:
+        now = self.hub._loop.time()
+        if self.state == _BIN:
+            self._binary(data, now)
+            return
         buf = self.buf
         buf += data
-        now = self.hub._loop.time()
         pos = 0
         n = len(buf)
+        sends: list = []
         while pos < n:
             start = buf.find(b"<", pos)
             if start < 0:
@@ -464,31 +223,60 @@ class _TcpNode(_Node, asyncio.Protocol):
                 self._bad("garbage")
             end = buf.find(b">", start)
             if end < 0:
-                if n - start > _MAX_MESSAGE:
+                if n - start > MAX_MESSAGE:
                     self._bad("overlong")
                     pos = n
                 else:
                     pos = start
                 break
-            self._command(bytes(buf[start + 1:end]).split(), now)
+            self._command(bytes(buf[start + 1:end]).split(), sends)
             pos = end + 1
-        del buf[:pos]
+            if self.state == _BIN:               # what follows ``< binmode >`` is binary
+                break
+        rest = bytes(buf[pos:])
+        buf.clear()
+        if sends:
+            self.submit_many(sends, now)
+        if self.state == _BIN:
+            if rest:
+                self._binary(rest, now)
+        elif rest:
+            buf += rest
+
+    def _binary(self, data: bytes, now: float) -> None:
+        buf = self.buf
+        if buf:
+            buf += data
+            data = buf
+        frames, bad, used = unpack_tx(data)
+        if data is buf:
+            del buf[:used]
+        elif used < len(data):
+            buf += data[used:]
+        if bad:
+            self._bad("bad_record", bad)
+        if frames:
+            self.submit_many(frames, now)
 
     # protocol
-    def _bad(self, what: str) -> None:
-        self.malformed += 1
-        self.hub._count_malformed(what)
+    def _bad(self, what: str, k: int = 1) -> None:
+        self.malformed += k
+        self.hub._count_malformed(what, k)
 
-    def _command(self, words: list[bytes], now: float) -> None:
+    def _command(self, words: list[bytes], sends: list) -> None:
         if not words:
             self._bad("bad_command")
             return
         cmd = words[0]
-        if self.state == "raw":
+        if self.state == _RAW:
             if self.held is not None:
                 self._arm()                          # the client is past its handshake
             if cmd == b"send":
-                self._send(words, now)
+                frame = parse_send(words)
+                if isinstance(frame, str):
+                    self._bad(frame)
+                else:
+                    sends.append(frame)
             elif cmd == b"echo" and len(words) == 1:
                 self.transport.write(b"< echo >")
             else:
@@ -496,54 +284,30 @@ class _TcpNode(_Node, asyncio.Protocol):
             return
         if cmd == b"echo" and len(words) == 1:
             self.transport.write(b"< echo >")
-        elif cmd == b"open" and len(words) == 2 and self.state == "hello":
+        elif cmd == b"open" and len(words) == 2 and self.state == _HELLO:
             name = words[1].decode("ascii", "replace")
             ch = self.hub._channel_for(name)
             if ch is None:
                 self._bad("bad_channel")
                 self.transport.write(b"< error could not open bus >")
                 return
-            _Node.__init__(self, self.hub, ch, self.hub._unique_name(ch, f"tcp:{self.peer}"))
-            self.state = "open"
+            Node.__init__(self, self.hub, ch, self.hub._unique_name(ch, f"tcp:{self.peer}"))
+            self.state = _OPEN
             self.transport.write(b"< ok >")
-        elif cmd == b"rawmode" and len(words) == 1 and self.state == "open":
-            self.state = "raw"
+        elif cmd == b"rawmode" and len(words) == 1 and self.state == _OPEN:
+            self.state = _RAW
             self.held = []
             self.channel.add(self)
             self.transport.write(b"< ok >")
             self.arm_timer = self.hub._loop.call_later(self.hub.handshake_grace_s, self._arm)
             self.hub._notify_idle()
+        elif cmd == BINMODE and len(words) == 1 and self.state == _OPEN:
+            self.state = _BIN                        # our own client: frames may follow the ok
+            self.channel.add(self)
+            self.transport.write(b"< ok >")
+            self.hub._notify_idle()
         else:
             self._bad("bad_command")
-
-    def _send(self, words: list[bytes], now: float) -> None:
-        if len(words) < 3:
-            self._bad("bad_command")
-            return
-        ident, dlc_s = words[1], words[2]
-        if not _HEX.issuperset(ident) or len(ident) > 8:
-            self._bad("bad_hex")
-            return
-        if not dlc_s.isdigit() or len(dlc_s) > 2:      # socketcand reads the DLC as decimal
-            self._bad("bad_dlc")
-            return
-        can_id, dlc = int(ident, 16), int(dlc_s)
-        ext = len(ident) == 8
-        if can_id > (0x1FFFFFFF if ext else 0x7FF):
-            self._bad("bad_id")
-            return
-        if dlc > MAX_DLC:
-            self._bad("bad_dlc")
-            return
-        octets = words[3:]
-        if len(octets) != dlc:
-            self._bad("bad_dlc")
-            return
-        for o in octets:
-            if not 0 < len(o) <= 2 or not _HEX.issuperset(o):
-                self._bad("bad_hex")
-                return
-        self.submit(can_id, bytes(int(o, 16) for o in octets), ext, now)
 
     def _arm(self) -> None:
         if self.arm_timer is not None:
@@ -551,44 +315,50 @@ class _TcpNode(_Node, asyncio.Protocol):
             self.arm_timer = None
         held, self.held = self.held, None
         if held and self.transport is not None:
-            self.transport.write(b"".join(held))
+            self.transport.write(b"".join(f.text() for f in held))
         self.hub._notify_idle()
 
     # node
-    def deliver(self, f: _Pending, line: bytes) -> None:
-        t = self.transport
-        if t is None:
-            return
+    def deliver(self, f: Pending) -> None:
         if self.held is not None:
             if len(self.held) >= _HELD_LIMIT:
                 self.rx_dropped += 1
                 return
-            self.held.append(line)
-        elif t.get_write_buffer_size() > _CLIENT_WRITE_LIMIT:
-            self.rx_dropped += 1
+            self.held.append(f)
+            self.received += 1
             return
-        else:
-            if not self.out:
-                self.hub._touched.append(self)
-            self.out.append(line)
-        self.received += 1
+        out = self.out
+        if not out:
+            self.hub._touched.append(self)
+        out.append(f)
 
     def flush(self) -> None:
-        if self.out:
-            if self.transport is not None:
-                self.transport.write(b"".join(self.out))
-            self.out.clear()
+        """Write what was delivered since the last flush, in one write; a client that does not
+        read (over 1 MiB of backlog) loses it, counted in ``rx_dropped``."""
+        out = self.out
+        if out:
+            t = self.transport
+            if t is None or t.get_write_buffer_size() > _CLIENT_WRITE_LIMIT:
+                self.rx_dropped += len(out)
+            else:
+                if self.state == _BIN:
+                    t.write(b"".join([f.record() for f in out]))
+                else:
+                    t.write(b"".join([f.text() for f in out]))
+                self.received += len(out)
+            out.clear()
 
     def armed(self) -> bool:
-        return self.state == "raw" and self.held is None and self.connected
+        return (self.state == _BIN or (self.state == _RAW and self.held is None)) and self.connected
 
     def stats(self) -> dict:
         d = super().stats()
         d["malformed"] = self.malformed
+        d["mode"] = "binary" if self.state == _BIN else "text"
         return d
 
 
-class _EndpointNode(_Node):
+class _EndpointNode(Node):
     kind = "endpoint"
 
     def __init__(self, hub, channel, name, on_frame, q) -> None:
@@ -596,7 +366,7 @@ class _EndpointNode(_Node):
         self.on_frame = on_frame
         self.queue = q
 
-    def deliver(self, f: _Pending, line: bytes) -> None:
+    def deliver(self, f: Pending) -> None:
         frame = CanFrame(f.can_id, f.data, f.end, f.ext, f.node.name, self.channel.name)
         self.received += 1
         if self.on_frame is not None:
@@ -607,6 +377,17 @@ class _EndpointNode(_Node):
                 log.exception("on_frame callback of %s/%s failed", self.channel.name, self.name)
         else:
             self.queue.put(frame)
+
+
+def _checked(frames: Iterable[tuple[int, bytes]], extended: bool) -> list[tuple[int, bytes, bool]]:
+    limit = 0x1FFFFFFF if extended else 0x7FF
+    batch = []
+    for can_id, data in frames:
+        data = bytes(data)
+        if len(data) > MAX_DLC or not 0 <= can_id <= limit:
+            raise ValueError(f"not a classic CAN frame: id 0x{can_id:X}, {len(data)} bytes")
+        batch.append((can_id, data, extended))
+    return batch
 
 
 # ------------------------------------------------------------------------------------ public API
@@ -625,19 +406,17 @@ class Endpoint:
         self.channel = node.channel.name
         self.queue = node.queue
 
-    def send(self, can_id: int, data: bytes = b"", extended: bool = False) -> None:
-        self.send_many([(can_id, data)], extended)
+    def send(self, can_id: int, data: bytes = b"", extended: bool = False, at: float | None = None) -> None:
+        self.send_many([(can_id, data)], extended, at)
 
-    def send_many(self, frames: Iterable[tuple[int, bytes]], extended: bool = False) -> None:
-        """Queue several frames at once, in order (one hop to the hub's thread for all)."""
-        batch = []
-        for can_id, data in frames:
-            data = bytes(data)
-            if len(data) > MAX_DLC or not 0 <= can_id <= (0x1FFFFFFF if extended else 0x7FF):
-                raise ValueError(f"not a classic CAN frame: id 0x{can_id:X}, {len(data)} bytes")
-            batch.append((can_id, data))
+    def send_many(self, frames: Iterable[tuple[int, bytes]], extended: bool = False,
+                  at: float | None = None) -> None:
+        """Queue several frames at once, in order (one hop to the hub's thread for all). ``at``:
+        on an emulated channel, the instant they are enqueued (if later than this endpoint's
+        present); ignored on a wall-clock channel, where they are enqueued now."""
+        batch = _checked(frames, extended)
         if batch:
-            self._hub._submit(self._node, batch, extended, time.monotonic())
+            self._hub._submit([(self._node, batch, at)], time.monotonic())
 
     def recv(self, timeout: float | None = None) -> CanFrame | None:
         """The next received frame, or None after ``timeout`` seconds (None: wait forever)."""
@@ -701,15 +480,19 @@ class CanHub:
     ``channels``: names to create up front (None: a channel is created when first opened or
     attached; names are a letter then up to 31 of ``[A-Za-z0-9_.-]``). ``bitrate`` applies to every
     channel unless ``add_channel`` gives another. ``stuffing``: "none" | "worst" | "exact"
-    (see bus.can_timing). ``allow_new_channels=False`` refuses ``open`` of unknown names (the
-    client then gets ``< error ... >`` and python-can raises CanError)."""
+    (see bus.can_timing). ``clock``: "wall" (real time) or "emulated" (lockstep; bus.can_model).
+    ``allow_new_channels=False`` refuses ``open`` of unknown names (the client then gets
+    ``< error ... >`` and python-can raises CanError)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, bitrate: int = 500_000,
                  tx_queue_len: int = 64, stuffing: str = "worst", *,
                  channels: Iterable[str] | None = None, allow_new_channels: bool = True,
-                 handshake_grace_s: float = 0.1, precise_timers: bool = True) -> None:
+                 handshake_grace_s: float = 0.1, precise_timers: bool = True,
+                 clock: str = WALL) -> None:
         if stuffing not in STUFFING_MODES:
             raise ValueError(f"stuffing must be one of {STUFFING_MODES}, got {stuffing!r}")
+        if clock not in CLOCKS:
+            raise ValueError(f"clock must be one of {CLOCKS}, got {clock!r}")
         if bitrate <= 0 or tx_queue_len < 1:
             raise ValueError("bitrate and tx_queue_len must be positive")
         self.host = host
@@ -717,13 +500,14 @@ class CanHub:
         self.bitrate = int(bitrate)
         self.tx_queue_len = int(tx_queue_len)
         self.stuffing = stuffing
+        self.clock = clock
         self.allow_new_channels = allow_new_channels
         self.handshake_grace_s = handshake_grace_s
         self.precise_timers = precise_timers
         self._initial = list(channels or ())
-        self._channels: dict[str, _Channel] = {}
+        self._channels: dict[str, Channel] = {}
         self._clients: set[_TcpNode] = set()
-        self._touched: list[_Node] = []
+        self._touched: list[Node] = []
         self._order = 0
         self._malformed: dict[str, int] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -804,9 +588,10 @@ class CanHub:
             raise RuntimeError("the hub is not started")
         return self._port
 
-    def bus_kwargs(self, channel: str) -> dict:
-        """Keyword arguments for ``can.Bus(**hub.bus_kwargs("robot3"))`` in a client process."""
-        return {"interface": "socketcand", "channel": channel, "host": self.host, "port": self.port}
+    def bus_kwargs(self, channel: str, interface: str = "socketcand") -> dict:
+        """Keyword arguments for ``can.Bus(**hub.bus_kwargs("robot3"))`` in a client process
+        (``interface="shoal"`` for the binary mode)."""
+        return {"interface": interface, "channel": channel, "host": self.host, "port": self.port}
 
     # -- channels and endpoints
     def add_channel(self, name: str, bitrate: int | None = None) -> None:
@@ -817,7 +602,7 @@ class CanHub:
         def _add():
             ch = self._channels.get(name)
             if ch is None:
-                self._channels[name] = _Channel(self, name, int(bitrate or self.bitrate))
+                self._channels[name] = Channel(self, name, int(bitrate or self.bitrate), self.clock)
             elif bitrate:
                 ch.bitrate = int(bitrate)
         self._call(_add) if self._started else _add()
@@ -840,6 +625,18 @@ class CanHub:
             ch.add(node)
             return node
         return Endpoint(self, self._call(_attach))
+
+    def send_batch(self, items: Iterable[tuple[Endpoint, Iterable[tuple[int, bytes]], float | None]],
+                   extended: bool = False) -> None:
+        """``Endpoint.send_many`` for several endpoints (of any channels) in one hop to the hub's
+        thread: ``items`` are ``(endpoint, frames, at)``; each endpoint's frames keep their order."""
+        batch = []
+        for ep, frames, at in items:
+            checked = _checked(frames, extended)
+            if checked:
+                batch.append((ep._node, checked, at))
+        if batch:
+            self._submit(batch, time.monotonic())
 
     def record(self, channel: str, path) -> Recording:
         """Capture ``channel``'s traffic (every frame, at its end-of-transmission time) to a candump
@@ -867,7 +664,7 @@ class CanHub:
         if channel is not None:
             return per[channel]
         return {"bitrate": self.bitrate, "stuffing": self.stuffing, "tx_queue_len": self.tx_queue_len,
-                "clients": len(self._clients), "malformed": dict(self._malformed),
+                "clock": self.clock, "clients": len(self._clients), "malformed": dict(self._malformed),
                 "malformed_total": sum(self._malformed.values()), "channels": per}
 
     def reset_stats(self, channel: str | None = None) -> None:
@@ -878,14 +675,27 @@ class CanHub:
         return sum(self._malformed.values())
 
     def clients(self, channel: str) -> int:
-        """Socketcand clients on ``channel`` that finished their handshake and are connected."""
+        """Socket clients on ``channel`` that finished their handshake and are connected."""
         def count():
             ch = self._channels.get(channel)
             return 0 if ch is None else sum(1 for x in list(ch.nodes) if isinstance(x, _TcpNode) and x.armed())
         return self._call(count)
 
+    def client_counts(self, channels: Iterable[str]) -> dict[str, int]:
+        """``clients`` of several channels in one hop to the hub's thread."""
+        names = list(channels)
+
+        def count():
+            out = {}
+            for name in names:
+                ch = self._channels.get(name)
+                out[name] = 0 if ch is None else sum(
+                    1 for x in ch.nodes if isinstance(x, _TcpNode) and x.armed())
+            return out
+        return self._call(count)
+
     def wait_clients(self, channel: str, n: int = 1, timeout: float = 10.0) -> bool:
-        """Wait until ``n`` socketcand clients on ``channel`` have finished their handshake."""
+        """Wait until ``n`` socket clients on ``channel`` have finished their handshake."""
         def armed():
             ch = self._channels.get(channel)
             return ch is not None and sum(
@@ -946,23 +756,23 @@ class CanHub:
         self._loop.call_soon_threadsafe(run)
         return fut.result(timeout=10)
 
-    def _submit(self, node: _Node, batch: list, ext: bool, t: float) -> None:
+    def _submit(self, batch: list, t: float) -> None:
         def run():
-            for can_id, data in batch:
-                node.submit(can_id, data, ext, t)
+            for node, frames, at in batch:
+                node.submit_many(frames, t, at)
         if threading.current_thread() is self._thread:
             run()
         elif not self._stopped:
             self._loop.call_soon_threadsafe(run)
 
-    def _channel_for(self, name: str, force: bool = False) -> _Channel | None:
+    def _channel_for(self, name: str, force: bool = False) -> Channel | None:
         ch = self._channels.get(name)
         if ch is None and (force or self.allow_new_channels) and _CHANNEL_RE.match(name):
-            ch = self._channels[name] = _Channel(self, name, self.bitrate)
+            ch = self._channels[name] = Channel(self, name, self.bitrate, self.clock)
         return ch
 
     @staticmethod
-    def _unique_name(ch: _Channel, name: str) -> str:
+    def _unique_name(ch: Channel, name: str) -> str:
         taken = {n.name for n in ch.nodes + ch.departed}
         if name not in taken:
             return name
@@ -971,8 +781,8 @@ class CanHub:
             k += 1
         return f"{name}#{k}"
 
-    def _count_malformed(self, what: str) -> None:
-        self._malformed[what] = self._malformed.get(what, 0) + 1
+    def _count_malformed(self, what: str, k: int = 1) -> None:
+        self._malformed[what] = self._malformed.get(what, 0) + k
 
     def _flush(self) -> None:
         touched = self._touched
@@ -987,78 +797,17 @@ def _new_queue():
 
 
 # ------------------------------------------------------------------------------------ CLI, bench
-def _echo_client(host: str, port: int, channel: str, n: int) -> None:
-    """Bench helper (a separate process): answer every frame with id + 1, ``n`` times."""
-    import can
-    logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
-    bus = can.Bus(interface="socketcand", channel=channel, host=host, port=port, tcp_tune=True)
-    try:
-        bus.send(can.Message(arbitration_id=0x7FF, data=b"", is_extended_id=False))   # ready
-        for _ in range(n):
-            m = bus.recv(10)
-            if m is None:
-                break
-            bus.send(can.Message(arbitration_id=m.arbitration_id + 1, data=m.data,
-                                 is_extended_id=False))
-    finally:
-        bus.shutdown()
+def bench(*args, **kwargs) -> dict:
+    """Round-trip latency and one client's throughput (bus.can_bench.bench)."""
+    from .can_bench import bench as _bench
+    return _bench(*args, **kwargs)
 
 
-def _blast_client(host: str, port: int, channel: str, n: int) -> None:
-    """Bench helper: send ``n`` 8-byte frames as fast as possible."""
-    import can
-    bus = can.Bus(interface="socketcand", channel=channel, host=host, port=port)
-    try:
-        msg = can.Message(arbitration_id=0x123, data=bytes(range(8)), is_extended_id=False)
-        for _ in range(n):
-            bus.send(msg)
-    finally:
-        bus.shutdown()
-
-
-def bench(bitrate: int = 500_000, n_rtt: int = 2000, n_blast: int = 20000) -> dict:
-    """Round trip host endpoint -> firmware-like client process -> endpoint, and throughput of one
-    client process blasting into the hub (bitrate raised so the bus is not the limit)."""
-    import subprocess
-    import sys
-    out: dict = {}
-    for label, rate in (("bus", bitrate), ("no_bus_limit", 1_000_000_000)):
-        with CanHub(bitrate=rate, tx_queue_len=1 << 16) as hub:
-            ep = hub.attach("robot0", "host")
-            proc = subprocess.Popen([sys.executable, "-m", "bus.can_hub", "--echo-client",
-                                     hub.host, str(hub.port), "robot0", str(n_rtt)])
-            try:
-                ready = ep.recv(15)
-                assert ready is not None and ready.can_id == 0x7FF, "echo client did not start"
-                rtts = []
-                for i in range(n_rtt):
-                    t = time.monotonic()
-                    ep.send(0x100, i.to_bytes(4, "little") + bytes(4))
-                    m = ep.recv(5)
-                    if m is None:
-                        break
-                    rtts.append(time.monotonic() - t)
-            finally:
-                proc.wait(20)
-            rtts.sort()
-            out[f"rtt_{label}"] = {"bitrate": rate, "n": len(rtts),
-                                   "p50_us": 1e6 * rtts[len(rtts) // 2],
-                                   "p99_us": 1e6 * rtts[int(len(rtts) * 0.99)],
-                                   "emulated_bus_time_us": 2e6 * frame_bits(8) / rate}
-    with CanHub(bitrate=1_000_000_000, tx_queue_len=1 << 20) as hub:
-        ep = hub.attach("robot0", "host")
-        got = 0
-        proc = subprocess.Popen([sys.executable, "-m", "bus.can_hub", "--blast-client",
-                                 hub.host, str(hub.port), "robot0", str(n_blast)])
-        first = ep.recv(15)
-        t0 = time.monotonic()
-        got = 1 if first is not None else 0
-        while got < n_blast and ep.recv(5) is not None:
-            got += 1
-        dt = time.monotonic() - t0
-        proc.wait(20)
-        out["throughput_one_client"] = {"frames": got, "seconds": dt, "frames_per_s": got / dt}
-    return out
+def bench_throughput(*args, **kwargs) -> dict:
+    """Aggregate frames/s through the hub, N channels in parallel with the timing model on
+    (bus.can_bench.bench_throughput)."""
+    from .can_bench import bench_throughput as _bt
+    return _bt(*args, **kwargs)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -1068,28 +817,29 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--bitrate", type=int, default=500_000)
     p.add_argument("--tx-queue-len", type=int, default=64)
     p.add_argument("--stuffing", choices=STUFFING_MODES, default="worst")
+    p.add_argument("--clock", choices=CLOCKS, default=WALL,
+                   help="wall: real time; emulated: no waiting, timestamps in emulated seconds")
     p.add_argument("--channels", default="", help="comma-separated names to create up front")
     p.add_argument("--stats-every", type=float, default=0.0, help="print stats JSON every N s")
-    p.add_argument("--bench", action="store_true", help="measure latency and throughput, print JSON")
-    p.add_argument("--echo-client", nargs=4, metavar=("HOST", "PORT", "CHANNEL", "N"), help=argparse.SUPPRESS)
-    p.add_argument("--blast-client", nargs=4, metavar=("HOST", "PORT", "CHANNEL", "N"), help=argparse.SUPPRESS)
+    p.add_argument("--bench", action="store_true",
+                   help="measure latency and aggregate throughput (bus.can_bench), print JSON")
+    p.add_argument("--bench-channels", type=int, default=8, help="--bench: channels in parallel")
+    p.add_argument("--bench-seconds", type=float, default=3.0, help="--bench: seconds per measurement")
     a = p.parse_args(argv)
-    if a.echo_client:
-        h, port, ch, n = a.echo_client
-        return _echo_client(h, int(port), ch, int(n))
-    if a.blast_client:
-        h, port, ch, n = a.blast_client
-        return _blast_client(h, int(port), ch, int(n))
     if a.bench:
-        print(json.dumps(bench(a.bitrate), indent=2))
+        from .can_bench import bench_all
+        print(json.dumps(bench_all(bitrate=a.bitrate, channels=a.bench_channels,
+                                   seconds=a.bench_seconds), indent=2))
         return
     chans = [c for c in a.channels.split(",") if c]
 
     def _terminate(signum, frame):
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, _terminate)
-    with CanHub(a.host, a.port, a.bitrate, a.tx_queue_len, a.stuffing, channels=chans) as hub:
-        print(f"can hub on {a.host}:{hub.port}, {a.bitrate} bit/s, stuffing {a.stuffing}", flush=True)
+    with CanHub(a.host, a.port, a.bitrate, a.tx_queue_len, a.stuffing, channels=chans,
+                clock=a.clock) as hub:
+        print(f"can hub on {a.host}:{hub.port}, {a.bitrate} bit/s, stuffing {a.stuffing}, "
+              f"clock {a.clock}", flush=True)
         try:
             while True:
                 time.sleep(a.stats_every or 3600)

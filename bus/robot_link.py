@@ -5,8 +5,9 @@ host is gone or the run is over. Two implementations, one contract:
 
   * ``BundleLink`` - on a pub/sub ``Bus`` (zenoh; the in-process bus in tests): the robot's frames travel bundled, one publication a tick each way, on
     ``shoal/<run>/robot/K/{rx,tx}``; the host's liveliness token and ``host/ctl`` end the run.
-  * ``CanLink``   - the frames travel one by one on a python-can bus (the hub's socketcand
-    channel, or a real adapter: a configuration change). A batch ends at CLOCK_TICK (lockstep's
+  * ``CanLink``   - the frames travel on a python-can bus (the hub's channel through shoal's
+    binary interface, a batch per write, or through socketcand frame by frame, or a real adapter:
+    a configuration change). A batch ends at CLOCK_TICK (lockstep's
     "the tick's data is in", the lowest-priority frame, so it arrives last); RUN_CONTROL ends the
     run; a bus error (the hub or adapter went away) stops the firmware.
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections import deque
 from typing import Callable
 
 from . import messages as m
@@ -111,33 +113,54 @@ class BundleLink(RobotLink):
 
 
 class CanLink(RobotLink):
-    """Over a python-can ``BusABC`` (``can.Bus(interface="socketcand", channel="robot3", ...)``)."""
+    """Over a python-can ``BusABC`` (``can.Bus(interface="shoal", channel="robot3", ...)``, or
+    ``"socketcand"``, or a real adapter). A bus with ``send_frames`` / ``recv_frames`` (shoal's
+    interface, bus.can_interface) gets a tick's frames in one write and reads what arrived in
+    one go; any other bus goes frame by frame through ``send`` / ``recv``. Same frames, same
+    batches either way."""
 
     def __init__(self, can_bus, robot_id: int) -> None:
         import can
         self.can, self.bus, self.robot_id = can, can_bus, robot_id
-        self.malformed = 0
+        self._malformed = 0
         self._batch: list[Frame] = []
         self._stopped = False
+        self._fast = callable(getattr(can_bus, "send_frames", None)) and callable(getattr(can_bus, "recv_frames", None))
+        self._rxq: deque = deque()          # fast path: frames read but not yet taken
+
+    @property
+    def malformed(self) -> int:
+        """Frames that were not for the firmware, plus records the interface dropped."""
+        extra = getattr(self.bus, "malformed", 0)
+        return self._malformed + (extra if isinstance(extra, int) else 0)
 
     def open(self, on_stop: StopCallback) -> None:
         self._on_stop = on_stop
         self.send([m.encode(m.FwHello(self.robot_id))])
 
+    def _bus_error(self, exc: BaseException) -> None:
+        self._on_stop(f"bus closed ({exc.__class__.__name__})")
+        self._stopped = True
+
     def _read(self, timeout_s: float):
         try:
             return self.bus.recv(timeout_s)
         except (self.can.CanError, OSError) as exc:
-            self._on_stop(f"bus closed ({exc.__class__.__name__})")
-            self._stopped = True
+            self._bus_error(exc)
             return None
 
-    def _take(self, msg) -> bool:
+    def _read_many(self, timeout_s: float) -> list:
+        try:
+            return self.bus.recv_frames(timeout_s)
+        except (self.can.CanError, OSError) as exc:
+            self._bus_error(exc)
+            return []
+
+    def _take_frame(self, can_id: int, data: bytes, ext: bool) -> bool:
         """Add one received frame to the batch; True when it closes a batch."""
-        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or len(msg.data) > m.MAX_DLC:
-            self.malformed += 1
+        if ext or len(data) > m.MAX_DLC:
+            self._malformed += 1
             return False
-        can_id, data = msg.arbitration_id, bytes(msg.data)
         if can_id == m.RunControl.CAN_ID:
             if data[:1] == bytes([m.RUN_END]):
                 self._on_stop("end of run")
@@ -145,34 +168,70 @@ class CanLink(RobotLink):
         self._batch.append((can_id, data))
         return can_id == m.ClockTick.CAN_ID
 
+    def _take(self, msg) -> bool:
+        if msg.is_remote_frame or msg.is_error_frame:
+            self._malformed += 1
+            return False
+        return self._take_frame(msg.arbitration_id, bytes(msg.data), msg.is_extended_id)
+
+    def _close_batch(self) -> list[Frame]:
+        batch, self._batch = self._batch, []
+        return batch
+
     def recv(self, timeout_s: float) -> list[Frame] | None:
         end = time.monotonic() + timeout_s
+        if self._fast:
+            q = self._rxq
+            while not self._stopped:
+                while q:
+                    can_id, data, ext, _ts = q.popleft()
+                    if self._take_frame(can_id, data, ext):
+                        return self._close_batch()
+                left = end - time.monotonic()
+                got = self._read_many(max(0.0, left))
+                if got:
+                    q.extend(got)
+                elif left <= 0 or time.monotonic() >= end:
+                    return None
+            return None
         while not self._stopped:
             msg = self._read(max(0.0, end - time.monotonic()))
             if msg is None:
                 return None
             if self._take(msg):
-                batch, self._batch = self._batch, []
-                return batch
+                return self._close_batch()
         return None
 
     def drain(self) -> list[Frame]:
+        if self._fast:
+            q = self._rxq
+            while not self._stopped:
+                while q:
+                    can_id, data, ext, _ts = q.popleft()
+                    self._take_frame(can_id, data, ext)
+                got = self._read_many(0.0)
+                if not got:
+                    break
+                q.extend(got)
+            return self._close_batch()
         while not self._stopped:
             msg = self._read(0.0)
             if msg is None:
                 break
             self._take(msg)
-        batch, self._batch = self._batch, []
-        return batch
+        return self._close_batch()
 
     def send(self, frames: list[Frame]) -> None:
-        for can_id, data in frames:
-            try:
-                self.bus.send(self.can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
-            except (self.can.CanError, OSError) as exc:
-                self._on_stop(f"bus closed ({exc.__class__.__name__})")
-                self._stopped = True
+        if self._stopped:
+            return
+        try:
+            if self._fast:
+                self.bus.send_frames(frames)
                 return
+            for can_id, data in frames:
+                self.bus.send(self.can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        except (self.can.CanError, OSError) as exc:
+            self._bus_error(exc)
 
     def close(self) -> None:
         try:

@@ -46,8 +46,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--bus", default="zenoh", choices=["zenoh", "can"])
     p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh: the router endpoint")
     p.add_argument("--channel", help="can: the robot's CAN channel (default robot<ID>)")
-    p.add_argument("--can-interface", default="socketcand",
-                   help="can: python-can interface (socketcand for shoal's hub or a real socketcand; socketcan for a real adapter)")
+    p.add_argument("--can-interface", default="shoal",
+                   help="can: python-can interface (shoal: shoal's hub, binary; socketcand: the hub or a real "
+                        "socketcand; socketcan: a real adapter)")
     p.add_argument("--can-host", default="127.0.0.1", help="can/socketcand: host of the hub or daemon")
     p.add_argument("--can-port", type=int, default=29536, help="can/socketcand: its port")
     p.add_argument("--clock", default="lockstep", choices=["lockstep", "realtime"])
@@ -77,7 +78,9 @@ def open_link(args: argparse.Namespace):
     from bus.robot_link import CanLink
     logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)   # "incomplete message" noise
     channel = args.channel or f"robot{args.robot_id}"
-    kwargs = {"host": args.can_host, "port": args.can_port} if args.can_interface == "socketcand" else {}
+    kwargs = {"host": args.can_host, "port": args.can_port} if args.can_interface in ("shoal", "socketcand") else {}
+    if args.can_interface == "socketcand":
+        kwargs["tcp_tune"] = True    # TCP_NODELAY: else Nagle holds a tick's 2nd frame for a 40 ms delayed ACK
     return CanLink(can.Bus(interface=args.can_interface, channel=channel, **kwargs), args.robot_id)
 
 

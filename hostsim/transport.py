@@ -5,8 +5,8 @@
   * ``CanTransport``    - on the CAN hub: one channel per robot, the simulator's devices attached
     as an in-process node on each. The host's frames enter arbitration like any node's; a robot's
     answer is the frames it sent up to its TICK_DONE (in real time, each frame as it arrives, as
-    a device would act on it); FW_HELLO is its join, its socketcand
-    connection closing is its death, RUN_CONTROL the end of the run.
+    a device would act on it); FW_HELLO is its join, its socket connection closing is its
+    death, RUN_CONTROL the end of the run.
 
 Both deliver answers as ``(robot_id, bundle_bytes)`` so the clock code is one.
 """
@@ -24,6 +24,7 @@ from bus.robot_link import END_OF_RUN_BUNDLE
 
 RobotCallback = Callable[[int, bool], None]     # (robot id, alive)
 _WAKE = (-1, b"")
+_CLOCK_TICK_ID, _CLOCK_TICK = m.ClockTick.CAN_ID, m.ClockTick.FMT
 
 
 class HostTransport:
@@ -95,7 +96,12 @@ def channel_name(rid: int) -> str:
 
 
 class CanTransport(HostTransport):
-    """``CanTransport(hub)``: the simulator's devices on every robot's channel of ``hub``."""
+    """``CanTransport(hub)``: the simulator's devices on every robot's channel of ``hub``.
+
+    In lockstep the devices name each tick's instant (the CLOCK_TICK's sim time) as the frames'
+    enqueue time, which an emulated hub (bus.can_model) uses as its clock: bus load and queueing
+    delays then describe the bus at the scenario's control rate. The tick's frames for every
+    robot go to the hub in one hop, when the host starts waiting for the answers."""
 
     def __init__(self, hub, lockstep: bool = True) -> None:
         self.hub, self.lockstep = hub, lockstep
@@ -104,6 +110,7 @@ class CanTransport(HostTransport):
         self._partial: list[list[tuple[int, bytes]]] = []
         self._joined: set[int] = set()
         self._lock = threading.Lock()
+        self._outbox: list = []            # lockstep: (endpoint, frames, at) not yet handed over
         self.malformed = 0
 
     def start(self, n: int, on_robot: RobotCallback) -> None:
@@ -134,19 +141,40 @@ class CanTransport(HostTransport):
             self.answers.put((rid, pack(buf)))
 
     def poll(self) -> None:
-        """A robot whose socketcand connection closed has died."""
+        """A robot whose socket connection closed has died."""
+        self._flush()
         with self._lock:
             joined = sorted(self._joined)
+        if not joined:
+            return
+        counts = self.hub.client_counts([channel_name(rid) for rid in joined])
         for rid in joined:
-            if self.hub.clients(channel_name(rid)) == 0:
+            if counts.get(channel_name(rid), 0) == 0:
                 with self._lock:
                     self._joined.discard(rid)
                 self._on_robot(rid, False)
 
+    @staticmethod
+    def _tick_time(frames) -> float | None:
+        for can_id, data in frames:
+            if can_id == _CLOCK_TICK_ID and len(data) == _CLOCK_TICK.size:
+                return _CLOCK_TICK.unpack(data)[1] / 1000.0
+        return None
+
     def send(self, rid: int, bundle: bytes) -> None:
-        self.endpoints[rid].send_many(unpack(bundle))
+        frames = unpack(bundle)
+        if not self.lockstep:
+            self.endpoints[rid].send_many(frames)
+            return
+        self._outbox.append((self.endpoints[rid], frames, self._tick_time(frames)))
+
+    def _flush(self) -> None:
+        if self._outbox:
+            items, self._outbox = self._outbox, []
+            self.hub.send_batch(items)
 
     def recv(self, timeout_s: float):
+        self._flush()
         try:
             item = self.answers.get(timeout=timeout_s)
         except queue.Empty:
@@ -154,6 +182,7 @@ class CanTransport(HostTransport):
         return None if item is _WAKE else item
 
     def drain(self):
+        self._flush()
         out = []
         while True:
             try:
@@ -167,6 +196,6 @@ class CanTransport(HostTransport):
         self.answers.put(_WAKE)
 
     def end_of_run(self) -> None:
+        self._flush()
         frame = m.encode(m.RunControl(m.RUN_END))
-        for ep in self.endpoints:
-            ep.send_many([frame])
+        self.hub.send_batch([(ep, [frame], None) for ep in self.endpoints])

@@ -121,7 +121,7 @@ def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *,
     params = dict(sc.app.params)          # the app's DEFAULTS with the scenario's values
     if sc.run.bus == "can":
         host, port = endpoint.rsplit(":", 1)
-        where = ["--channel", channel_name(robot_id), "--can-interface", "socketcand",
+        where = ["--channel", channel_name(robot_id), "--can-interface", can_interface(),
                  "--can-host", host, "--can-port", port]
     else:
         where = ["--connect", endpoint]
@@ -165,6 +165,20 @@ def _below_the_host(pid: int) -> None:
         os.setpriority(os.PRIO_PROCESS, pid, min(19, os.getpriority(os.PRIO_PROCESS, 0) + ROBOT_NICE))
     except OSError:
         pass
+
+
+CAN_INTERFACES = ("shoal", "socketcand")
+CAN_INTERFACE = "shoal"     # the robots' python-can interface on --bus can: the hub's binary mode
+
+
+def can_interface() -> str:
+    """The python-can interface robots use on the CAN hub: ``shoal`` (binary, batched;
+    bus.can_interface) unless ``SHOAL_CAN_INTERFACE=socketcand`` asks for the stock text
+    protocol. Both reach the same channels and give the same lockstep trajectory."""
+    name = os.environ.get("SHOAL_CAN_INTERFACE", "").strip() or CAN_INTERFACE
+    if name not in CAN_INTERFACES:
+        raise ValueError(f"SHOAL_CAN_INTERFACE={name!r}: the hub speaks {' or '.join(CAN_INTERFACES)}")
+    return name
 
 
 def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,
@@ -225,8 +239,10 @@ def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, e
             yield transport, endpoint
             extra["bundle_bytes"] = {"out": transport.bytes_out, "in": transport.bytes_in}
         return
-    from bus.can_hub import CanHub
-    hub = CanHub(bitrate=sc.can.bitrate, stuffing=sc.can.stuffing, tx_queue_len=sc.can.tx_queue_len).start()
+    from bus.can_hub import EMULATED, WALL, CanHub
+    lockstep = sc.run.clock == "lockstep"          # lockstep: the bus model in emulated time
+    hub = CanHub(bitrate=sc.can.bitrate, stuffing=sc.can.stuffing, tx_queue_len=sc.can.tx_queue_len,
+                 clock=EMULATED if lockstep else WALL).start()
     recordings = []
     try:
         for rid in range(sc.run.robots):
@@ -235,7 +251,7 @@ def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, e
             (out_dir / "can").mkdir(exist_ok=True)
             recordings = [hub.record(channel_name(r), out_dir / "can" / f"{channel_name(r)}.log")
                           for r in range(sc.run.robots)]
-        yield CanTransport(hub, lockstep=sc.run.clock == "lockstep"), f"{hub.host}:{hub.port}"
+        yield CanTransport(hub, lockstep=lockstep), f"{hub.host}:{hub.port}"
     finally:
         for rec in recordings:
             rec.stop()
@@ -244,9 +260,12 @@ def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, e
 
 
 def _channel_summary(st: dict) -> dict:
-    return {"bitrate": st["bitrate"], "frames": st["frames"], "bus_load": st["load"],
-            "queue_delay_mean_ms": 1000.0 * st["delay_s"]["mean"], "queue_delay_p99_ms": 1000.0 * st["delay_s"]["p99"],
-            "queue_delay_max_ms": 1000.0 * st["delay_s"]["max"], "dropped": st["dropped"]}
+    out = {"bitrate": st["bitrate"], "clock": st["clock"], "frames": st["frames"], "bus_load": st["load"],
+           "queue_delay_mean_ms": 1000.0 * st["delay_s"]["mean"], "queue_delay_p99_ms": 1000.0 * st["delay_s"]["p99"],
+           "queue_delay_max_ms": 1000.0 * st["delay_s"]["max"], "dropped": st["dropped"]}
+    if "late_s" in st:                  # wall clock: how late the hub delivered frames
+        out["delivery_late_p99_ms"] = 1000.0 * st["late_s"]["p99"]
+    return out
 
 
 def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
