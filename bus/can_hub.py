@@ -99,7 +99,7 @@ from typing import Callable, Iterable
 
 from .can_model import CLOCKS, EMULATED, WALL, CanFrame, Channel, Node, Pending, arbitration_key
 from .can_timing import MAX_DLC, STUFFING_MODES
-from .can_wire import BINMODE, MAX_MESSAGE, parse_send, unpack_tx
+from .can_wire import BINMODE, FLAG_EXT, MAX_MESSAGE, RX, format_frame, parse_send, unpack_tx
 
 __all__ = ["CanHub", "CanFrame", "Endpoint", "Recording", "arbitration_key", "bench",
            "bench_throughput", "DEFAULT_PORT", "WALL", "EMULATED"]
@@ -110,6 +110,7 @@ DEFAULT_PORT = 29536                     # socketcand's default port
 _CHANNEL_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]{0,31}$")
 _CLIENT_WRITE_LIMIT = 1 << 20            # a client not reading: frames past 1 MiB of backlog dropped
 _HELD_LIMIT = 4096                       # frames held for a client during its handshake
+_RX_PACK = RX.pack
 
 
 # ------------------------------------------------------------------------------------ internals
@@ -148,9 +149,9 @@ class _Recording:
         self._msg = can.Message
         self.frames = 0
 
-    def write(self, f: Pending) -> None:
+    def write(self, can_id: int, data: bytes, ext: bool, end: float) -> None:
         self.writer.on_message_received(self._msg(
-            timestamp=f.end, arbitration_id=f.can_id, is_extended_id=f.ext, data=f.data,
+            timestamp=end, arbitration_id=can_id, is_extended_id=ext, data=data,
             channel=self.channel.name, is_rx=True))
         self.frames += 1
 
@@ -173,8 +174,8 @@ class _TcpNode(Node, asyncio.Protocol):
         self.state = _HELLO
         self.transport: asyncio.Transport | None = None
         self.buf = bytearray()
-        self.out: list[Pending] = []
-        self.held: list[Pending] | None = None   # text mode: frames heard during the handshake
+        self.out: list[tuple] = []          # (end, can_id, data, ext) to write
+        self.held: list[tuple] | None = None     # text mode: frames heard during the handshake
         self.arm_timer: asyncio.TimerHandle | None = None
         self.malformed = 0
         self.connected = True
@@ -315,22 +316,22 @@ class _TcpNode(Node, asyncio.Protocol):
             self.arm_timer = None
         held, self.held = self.held, None
         if held and self.transport is not None:
-            self.transport.write(b"".join(f.text() for f in held))
+            self.transport.write(b"".join([format_frame(i, d, x, e) for e, i, d, x in held]))
         self.hub._notify_idle()
 
     # node
-    def deliver(self, f: Pending) -> None:
+    def deliver(self, can_id: int, data: bytes, ext: bool, end: float, sender: Node) -> None:
         if self.held is not None:
             if len(self.held) >= _HELD_LIMIT:
                 self.rx_dropped += 1
                 return
-            self.held.append(f)
+            self.held.append((end, can_id, data, ext))
             self.received += 1
             return
         out = self.out
         if not out:
             self.hub._touched.append(self)
-        out.append(f)
+        out.append((end, can_id, data, ext))
 
     def flush(self) -> None:
         """Write what was delivered since the last flush, in one write; a client that does not
@@ -342,9 +343,9 @@ class _TcpNode(Node, asyncio.Protocol):
                 self.rx_dropped += len(out)
             else:
                 if self.state == _BIN:
-                    t.write(b"".join([f.record() for f in out]))
+                    t.write(b"".join([_RX_PACK(e, i, len(d), FLAG_EXT if x else 0, 0, d) for e, i, d, x in out]))
                 else:
-                    t.write(b"".join([f.text() for f in out]))
+                    t.write(b"".join([format_frame(i, d, x, e) for e, i, d, x in out]))
                 self.received += len(out)
             out.clear()
 
@@ -366,8 +367,8 @@ class _EndpointNode(Node):
         self.on_frame = on_frame
         self.queue = q
 
-    def deliver(self, f: Pending) -> None:
-        frame = CanFrame(f.can_id, f.data, f.end, f.ext, f.node.name, self.channel.name)
+    def deliver(self, can_id: int, data: bytes, ext: bool, end: float, sender: Node) -> None:
+        frame = CanFrame(can_id, data, end, ext, sender.name, self.channel.name)
         self.received += 1
         if self.on_frame is not None:
             try:
@@ -627,12 +628,14 @@ class CanHub:
         return Endpoint(self, self._call(_attach))
 
     def send_batch(self, items: Iterable[tuple[Endpoint, Iterable[tuple[int, bytes]], float | None]],
-                   extended: bool = False) -> None:
+                   extended: bool = False, *, validate: bool = True) -> None:
         """``Endpoint.send_many`` for several endpoints (of any channels) in one hop to the hub's
-        thread: ``items`` are ``(endpoint, frames, at)``; each endpoint's frames keep their order."""
+        thread: ``items`` are ``(endpoint, frames, at)``; each endpoint's frames keep their order.
+        ``validate=False``: the caller guarantees classic frames ``(can_id, data, extended)``
+        with ``bytes`` data (bus.frames-checked bundles), and they are queued as they are."""
         batch = []
         for ep, frames, at in items:
-            checked = _checked(frames, extended)
+            checked = _checked(frames, extended) if validate else frames
             if checked:
                 batch.append((ep._node, checked, at))
         if batch:

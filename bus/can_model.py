@@ -46,12 +46,10 @@ from collections import deque
 from typing import NamedTuple
 
 from .can_timing import frame_bits
-from .can_wire import FLAG_EXT, RX, format_frame
 
 WALL, EMULATED = "wall", "emulated"
 CLOCKS = (WALL, EMULATED)
 _INF = math.inf
-_RX_PACK = RX.pack
 _log = math.log
 
 
@@ -80,10 +78,8 @@ def id_key(can_id: int, ext: bool) -> str:
 
 
 class Pending:
-    """A frame in a transmit queue, on the wire, or delivered (with its two wire encodings, made
-    once and shared by every socket client that receives it)."""
-    __slots__ = ("order", "can_id", "data", "ext", "enq", "node", "bits", "dur", "start", "end",
-                 "_text", "_rec")
+    """A frame waiting in a transmit queue, on the wire, or just transmitted."""
+    __slots__ = ("order", "can_id", "data", "ext", "enq", "node", "bits", "dur", "start", "end")
 
     def __init__(self, order, can_id, data, ext, enq, node, bits, dur):
         self.order = order
@@ -96,21 +92,6 @@ class Pending:
         self.dur = dur
         self.start = 0.0
         self.end = 0.0
-        self._text = None
-        self._rec = None
-
-    def text(self) -> bytes:
-        t = self._text
-        if t is None:
-            t = self._text = format_frame(self.can_id, self.data, self.ext, self.end)
-        return t
-
-    def record(self) -> bytes:
-        r = self._rec
-        if r is None:
-            r = self._rec = _RX_PACK(self.end, self.can_id, len(self.data),
-                                     FLAG_EXT if self.ext else 0, 0, self.data)
-        return r
 
 
 class DelayHistogram:
@@ -175,8 +156,7 @@ class Node:
         self.txq: deque[Pending] = deque()
         self.starts: deque[float] = deque()   # emulated: start times of its scheduled frames
         self.present = channel.enow           # emulated: the instant its next frame is enqueued
-        self.enqueued = 0        # frames accepted into the transmit queue
-        self.sent = 0            # frames transmitted
+        self.enqueued = 0        # frames accepted into the transmit queue (sent: delay.n)
         self.dropped = 0         # frames refused: transmit queue full
         self.first_drop: float | None = None
         self.discarded = 0       # frames still queued when the node left
@@ -211,6 +191,8 @@ class Node:
         else:
             enq = hub._loop.time() if now is None else now
             backlog = 0
+        if ch.emulated and not ch._running and not txq and not ch.recordings and ch.queues_empty():
+            return self._transmit(frames, enq, limit - backlog)
         exact = ch.exact
         table = ch.bits_table
         rate = ch.bitrate
@@ -242,11 +224,107 @@ class Node:
             ch.kick()
         return accepted
 
-    def deliver(self, f: Pending) -> None:
+    def _transmit(self, frames, enq: float, room: int) -> int:
+        """Emulated channel, nothing else queued: ``frames`` go on the bus at once, back to back
+        from ``enq`` in their order (what arbitration does with one node's queue), without
+        passing through the queue. If a delivery makes a node queue a frame (an endpoint
+        answering from its callback), the rest of ``frames`` join this node's queue, in order
+        and numbered before the newcomer, and arbitration takes over (``Channel._run_emulated``)."""
+        ch = self.channel
+        hub = self.hub
+        exact = ch.exact
+        table = ch.bits_table
+        rate = ch.bitrate
+        others = [n for n in ch.nodes if n is not self]
+        starts = self.starts
+        h = self.delay
+        bins = h.bins
+        by_id = ch.by_id
+        base = hub._order
+        frames = list(frames)
+        hub._order = mark = base + len(frames)    # their arbitration numbers, reserved
+        bus_free = ch.bus_free
+        sent = bits_sum = 0
+        dmax = h.max
+        rest = None
+        ch._running = True
+        try:
+            for j, (can_id, data, ext) in enumerate(frames):
+                if room <= 0:
+                    self.dropped += 1
+                    if self.first_drop is None:
+                        self.first_drop = enq
+                    continue
+                room -= 1
+                if exact:
+                    bits = frame_bits(len(data), ext, "exact", can_id=can_id, data=data)
+                else:
+                    bits = table[len(data) + 9 * ext]
+                dur = bits / rate
+                t = bus_free if bus_free >= enq else enq
+                end = bus_free = t + dur
+                starts.append(t)
+                sent += 1
+                bits_sum += bits
+                k = can_id | (1 << 32) if ext else can_id
+                by_id[k] = by_id.get(k, 0) + 1
+                d = end - enq
+                h.total += d                       # summed frame by frame: the same floats
+                if d > dmax:                       # whatever the batches (bit-deterministic)
+                    dmax = d
+                b = 0 if d < 1e-6 else int(_log(d * 1e6) / _LOG_BIN) + 1
+                bins[b] = bins.get(b, 0) + 1
+                for node in others:
+                    if node.present < end:
+                        node.present = end
+                    node.deliver(can_id, data, ext, end, self)
+                if hub._order != mark:             # someone queued a frame: arbitration decides
+                    rest = (j, frames)
+                    break
+        finally:
+            ch.bus_free = bus_free
+            h.n += sent
+            h.max = dmax
+            ch.bits += bits_sum
+            self.enqueued += sent
+            ch._running = False
+        if rest is not None:
+            j, frames = rest
+            queued = []
+            for k2 in range(j + 1, len(frames)):
+                can_id, data, ext = frames[k2]
+                if room <= 0:
+                    self.dropped += 1
+                    if self.first_drop is None:
+                        self.first_drop = enq
+                    continue
+                room -= 1
+                bits = (frame_bits(len(data), ext, "exact", can_id=can_id, data=data) if exact
+                        else table[len(data) + 9 * ext])
+                key = arbitration_key(can_id, True) if ext else can_id << 19
+                queued.append(Pending((key << 40) | (base + k2 + 1), can_id, data, ext, enq, self,
+                                      bits, bits / rate))
+            self.enqueued += len(queued)
+            self.txq.extendleft(reversed(queued))   # ahead of anything it queued meanwhile
+            ch._run_emulated()
+            return sent + len(queued)
+        if bus_free > ch.enow:
+            ch.enow = bus_free
+        hub._notify_idle()
+        hub._flush()
+        return sent
+
+    def deliver(self, can_id: int, data: bytes, ext: bool, end: float, sender: "Node") -> None:
+        """A frame another node sent, transmitted until ``end``."""
         raise NotImplementedError
 
     def flush(self) -> None:
         pass
+
+    @property
+    def sent(self) -> int:
+        """Frames transmitted (each has a queueing delay)."""
+        return self.delay.n
 
     def stats(self) -> dict:
         return {"kind": self.kind, "connected": self.connected, "enqueued": self.enqueued,
@@ -280,6 +358,28 @@ class Channel:
         self._bits_stuffing = None
         self.reset_stats()
 
+    @property
+    def bitrate(self) -> int:
+        return self._bitrate
+
+    @bitrate.setter
+    def bitrate(self, value: int) -> None:
+        if getattr(self, "_bitrate", None) not in (None, value):
+            self._busy_folded = self.busy
+            self._bits_folded = self.bits
+        self._bitrate = int(value)
+
+    @property
+    def busy(self) -> float:
+        """Seconds the bus was busy: bits sent over the bitrate (exact, whatever the order in
+        which frames were accounted)."""
+        return self._busy_folded + (self.bits - self._bits_folded) / self._bitrate
+
+    @property
+    def frames(self) -> int:
+        """Frames transmitted since the statistics were reset."""
+        return sum(self.by_id.values())
+
     def now(self) -> float:
         """The channel's present: emulated, or the hub loop's monotonic clock."""
         if self.emulated:
@@ -289,13 +389,13 @@ class Channel:
 
     def reset_stats(self) -> None:
         self.t0 = self.now()
-        self.frames = 0
         self.bits = 0
-        self.busy = 0.0
+        self._busy_folded = 0.0             # busy time of bits sent at an earlier bitrate
+        self._bits_folded = 0
         self.by_id: dict[int, int] = {}
         self.late = DelayHistogram()        # wall: how long after its end a frame was delivered
         for n in self.nodes:
-            n.enqueued = n.sent = n.dropped = n.discarded = n.received = n.rx_dropped = 0
+            n.enqueued = n.dropped = n.discarded = n.received = n.rx_dropped = 0
             n.first_drop = None
             n.delay = DelayHistogram()
         self.departed.clear()
@@ -400,21 +500,53 @@ class Channel:
                     break
                 if contenders == 1:
                     # one node has frames: they leave in its FIFO order, back to back from the
-                    # instant each is enqueued; until a delivery makes someone queue a frame
+                    # instant each is enqueued, until a delivery makes someone queue a frame
+                    # (then arbitration decides again). _complete, inlined: the hot loop.
+                    if self.recordings:
+                        others = None
+                    else:
+                        others = [n for n in nodes if n is not busy]
                     q = busy.txq
                     starts = busy.starts
+                    h = busy.delay
+                    bins = h.bins
+                    by_id = self.by_id
                     mark = hub._order
+                    bus_free = self.bus_free
+                    n_sent = 0
+                    bits = 0
+                    dmax = h.max
                     while q:
                         f = q.popleft()
-                        t = self.bus_free
-                        if f.enq > t:
-                            t = f.enq
+                        t = bus_free if bus_free >= f.enq else f.enq
                         f.start = t
-                        f.end = self.bus_free = t + f.dur
+                        f.end = end = bus_free = t + f.dur
                         starts.append(t)
-                        complete(f, _INF)
+                        if others is None:
+                            self.bus_free = bus_free
+                            complete(f, _INF)
+                        else:
+                            n_sent += 1
+                            bits += f.bits
+                            k = f.can_id | (1 << 32) if f.ext else f.can_id
+                            by_id[k] = by_id.get(k, 0) + 1
+                            d = end - f.enq
+                            h.total += d
+                            if d > dmax:
+                                dmax = d
+                            b = 0 if d < 1e-6 else int(_log(d * 1e6) / _LOG_BIN) + 1
+                            bins[b] = bins.get(b, 0) + 1
+                            for node in others:
+                                if node.present < end:
+                                    node.present = end
+                                node.deliver(f.can_id, f.data, f.ext, end, busy)
                         if hub._order != mark:
                             break
+                    self.bus_free = bus_free
+                    if n_sent:
+                        h.n += n_sent
+                        h.max = dmax
+                        self.bits += bits
                     continue
                 t = self.bus_free                  # several: the lowest id among the head frames
                 best = None
@@ -448,18 +580,16 @@ class Channel:
         hub._flush()
 
     def _complete(self, f: Pending, now: float) -> None:
-        self.frames += 1
+        """Account for a transmission that ended and deliver the frame to the other nodes."""
         self.bits += f.bits
-        self.busy += f.dur
         k = f.can_id | (1 << 32) if f.ext else f.can_id
         by_id = self.by_id
         by_id[k] = by_id.get(k, 0) + 1
         end = f.end
         sender = f.node
-        sender.sent += 1
         h = sender.delay                          # DelayHistogram.add, inlined (every frame)
         d = end - f.enq
-        h.n += 1
+        h.n += 1                                  # (the sender's frames sent)
         h.total += d
         if d > h.max:
             h.max = d
@@ -471,15 +601,15 @@ class Channel:
                 if node is not sender:
                     if node.present < end:
                         node.present = end
-                    node.deliver(f)
+                    node.deliver(f.can_id, f.data, f.ext, end, sender)
         else:
             self.late.add(now - end if now > end else 0.0)
             for node in self.nodes:
                 if node is not sender:
-                    node.deliver(f)
+                    node.deliver(f.can_id, f.data, f.ext, end, sender)
         if self.recordings:
             for rec in self.recordings:
-                rec.write(f)
+                rec.write(f.can_id, f.data, f.ext, end)
 
     # -- membership
     def add(self, node: Node) -> None:
@@ -494,8 +624,14 @@ class Channel:
             node.connected = False
             self.departed.append(node)
 
+    def queues_empty(self) -> bool:
+        for n in self.nodes:
+            if n.txq:
+                return False
+        return True
+
     def idle(self) -> bool:
-        return self.current is None and not any(n.txq for n in self.nodes)
+        return self.current is None and self.queues_empty()
 
     def stats(self) -> dict:
         self.advance()

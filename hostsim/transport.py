@@ -155,23 +155,39 @@ class CanTransport(HostTransport):
                 self._on_robot(rid, False)
 
     @staticmethod
-    def _tick_time(frames) -> float | None:
-        for can_id, data in frames:
-            if can_id == _CLOCK_TICK_ID and len(data) == _CLOCK_TICK.size:
-                return _CLOCK_TICK.unpack(data)[1] / 1000.0
-        return None
+    def _frames(bundle: bytes) -> tuple[list[tuple[int, bytes, bool]], float | None]:
+        """A bundle (bus.frames' layout: u16 id, u8 dlc, data) as the hub's ``(can_id, data,
+        extended)`` frames, checked as ``bus.frames.unpack`` checks them, and the sim time of its
+        CLOCK_TICK if it has one."""
+        out = []
+        at = None
+        pos, end = 0, len(bundle)
+        while pos < end:
+            if end - pos < 3:
+                raise m.MalformedFrame(f"bundle truncated at byte {pos}")
+            can_id = bundle[pos] | bundle[pos + 1] << 8
+            dlc = bundle[pos + 2]
+            pos += 3
+            if dlc > m.MAX_DLC or can_id > 0x7FF or pos + dlc > end:
+                raise m.MalformedFrame(f"bad frame header at byte {pos - 3}: id 0x{can_id:X} dlc {dlc}")
+            data = bundle[pos:pos + dlc]
+            pos += dlc
+            if can_id == _CLOCK_TICK_ID and dlc == _CLOCK_TICK.size:
+                at = _CLOCK_TICK.unpack(data)[1] / 1000.0
+            out.append((can_id, data, False))
+        return out, at
 
     def send(self, rid: int, bundle: bytes) -> None:
-        frames = unpack(bundle)
         if not self.lockstep:
-            self.endpoints[rid].send_many(frames)
+            self.endpoints[rid].send_many(unpack(bundle))
             return
-        self._outbox.append((self.endpoints[rid], frames, self._tick_time(frames)))
+        frames, at = self._frames(bundle)
+        self._outbox.append((self.endpoints[rid], frames, at))
 
     def _flush(self) -> None:
         if self._outbox:
             items, self._outbox = self._outbox, []
-            self.hub.send_batch(items)
+            self.hub.send_batch(items, validate=False)
 
     def recv(self, timeout_s: float):
         self._flush()

@@ -26,6 +26,22 @@ def test_can_and_zenoh_give_the_same_lockstep_trajectory(run):
     for ch in can.values():
         # a tick: 2 encoder + 2 heartbeat + 3 RAB + 2 proximity + 3 radio + clock in; 2 set-points + radio + done out
         assert ch["frames"] >= 80 * 15 and 0.0 < ch["bus_load"] < 1.0 and ch["dropped"] == 0
+        # lockstep: the bus model in emulated time; the robots on shoal's binary interface
+        assert ch["clock"] == "emulated" and ch["client_modes"] == ["binary"]
+
+
+def test_stock_socketcand_robots_give_the_same_run(run, monkeypatch):
+    """The robots on python-can's stock socketcand client, frame by frame in text: the same
+    trajectory as on shoal's interface and, the bus being emulated in lockstep, the same bus
+    statistics to the last bit (frames, load, queueing delays)."""
+    fast = run("polygon", robots=3, duration_s=5.0, seed=4, bus="can")
+    monkeypatch.setenv("SHOAL_CAN_INTERFACE", "socketcand")
+    text = run("polygon", robots=3, duration_s=5.0, seed=4, bus="can")
+    assert text.metrics["completed"] and not text.failed and text.metrics["deadline_misses"] == 0
+    assert text.metrics["trajectory_sha256"] == fast.metrics["trajectory_sha256"]
+    strip = lambda can: {k: {f: v for f, v in ch.items() if f != "client_modes"} for k, ch in can.items()}
+    assert strip(text.metrics["can"]) == strip(fast.metrics["can"])
+    assert {tuple(ch["client_modes"]) for ch in text.metrics["can"].values()} == {("text",)}
 
 
 def test_lockstep_can_reaches_the_polygon(run):

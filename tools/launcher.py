@@ -265,6 +265,7 @@ def _channel_summary(st: dict) -> dict:
            "queue_delay_max_ms": 1000.0 * st["delay_s"]["max"], "dropped": st["dropped"]}
     if "late_s" in st:                  # wall clock: how late the hub delivered frames
         out["delivery_late_p99_ms"] = 1000.0 * st["late_s"]["p99"]
+    out["client_modes"] = sorted(n["mode"] for n in st["nodes"].values() if n["kind"] == "tcp")
     return out
 
 
