@@ -23,18 +23,21 @@ The clock is what differs:
     Each node has a *present*: the end of the last frame delivered to it, or the instant its
     submitter names (``at``: the host's devices name the tick's sim time), whichever is later;
     a frame it sends is enqueued at its present (a node reacts to what it heard in zero time).
-    The frames queued in one round of the hub's loop are then scheduled at once by the same
-    arbitration, and delivered immediately with their emulated end-of-transmission timestamps.
-    A queue's fill at an enqueue instant counts the node's frames scheduled to start after it,
-    so drops at a full queue mean what they mean in wall time. What the schedule cannot do is
-    revise the past: frames that reach the hub in a later round than frames already scheduled
-    are fitted in after those (a real bus would have arbitrated them against frames queued at
-    the same instant). Lockstep traffic never meets that case: the host's frames of a tick are
-    all queued before a robot can answer, and a robot answers only after the tick's last frame
-    (CLOCK_TICK) ended. So the lockstep schedule equals the one a full discrete-event simulation
-    gives, for every run: bit-deterministic, and statistics (bus load = busy time over emulated
-    elapsed time, queueing delays, drops) that describe the bus at the scenario's control rate,
-    whatever the wall-clock speed of the run.
+    What a node submits at once (one write of a socket client, one ``send_many`` of an
+    endpoint) is scheduled as soon as it reaches the hub, by the same rules, and delivered
+    immediately with its emulated end-of-transmission timestamps; a frame some node queues
+    while that is going on (an endpoint answering from its delivery callback) contends in
+    arbitration with the frames still waiting. A queue's fill at an enqueue instant counts the
+    node's frames scheduled to start after it, so drops at a full queue mean what they mean in
+    wall time. What the schedule cannot do is revise the past: frames that reach the hub after
+    others were already scheduled are fitted in after those (a real bus would have arbitrated
+    them against frames queued at the same instant). Lockstep traffic never meets that case:
+    the host's frames of a tick are all queued before a robot can answer, and a robot answers
+    only after the tick's last frame (CLOCK_TICK) ended. So the lockstep schedule is the one a
+    full discrete-event simulation gives: bit-deterministic, whatever the batching of the
+    frames on the sockets, with statistics (bus load = busy time over emulated elapsed time,
+    queueing delays, drops) that describe the bus at the scenario's control rate, whatever the
+    wall-clock speed of the run.
 
 Standard library only.
 """
@@ -603,7 +606,15 @@ class Channel:
                         node.present = end
                     node.deliver(f.can_id, f.data, f.ext, end, sender)
         else:
-            self.late.add(now - end if now > end else 0.0)
+            h = self.late                         # delivery lateness, DelayHistogram.add inlined
+            d = now - end if now > end else 0.0
+            h.n += 1
+            h.total += d
+            if d > h.max:
+                h.max = d
+            b = 0 if d < 1e-6 else int(_log(d * 1e6) / _LOG_BIN) + 1
+            bins = h.bins
+            bins[b] = bins.get(b, 0) + 1
             for node in self.nodes:
                 if node is not sender:
                     node.deliver(f.can_id, f.data, f.ext, end, sender)
