@@ -188,22 +188,20 @@ def _tick_bundle(tick: int, k: int = 0) -> list[tuple[int, bytes]]:
 
 
 def _lockstep_robot(interface: str, host: str, port: int, channel: str, robot_id: int) -> None:
-    """A separate process: the firmware's CanLink answering every tick with a polygon robot's
-    frames (two set-points, a radio fragment, TICK_DONE), computing nothing."""
+    """A separate process: the firmware's CanLink (a batch per tick, closed by CLOCK_TICK)
+    answering every tick with a fixed set of a polygon robot's frames (two set-points, a radio
+    fragment, TICK_DONE), decoding and computing nothing (as tools.bench_echo on zenoh)."""
     from . import messages as m
     from .robot_link import CanLink
+    answer = [m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
+              m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(0, 0, 0))]
     link = CanLink(_open_bus(interface, host, port, channel), robot_id)
     stop = []
     link.open(stop.append)
     try:
         while not stop:
-            batch = link.recv(0.5)
-            if not batch:
-                continue
-            tick = next((m.ClockTick.FMT.unpack(d)[0] for i, d in batch if i == m.ClockTick.CAN_ID), None)
-            if tick is not None:
-                link.send([m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
-                           m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(tick, 0, 0))])
+            if link.recv(0.5):
+                link.send(answer)
     finally:
         link.close()
 
@@ -211,8 +209,9 @@ def _lockstep_robot(interface: str, host: str, port: int, channel: str, robot_id
 def bench_lockstep(robots: int = 6, ticks: int = 300, *, interface: str = "shoal", clock: str = EMULATED,
                    bitrate: int = 500_000) -> dict:
     """The CAN transport's lockstep floor: the host's CanTransport sends every robot a polygon
-    tick's frames (18) and waits for every TICK_DONE; the robots are processes running the
-    firmware's CanLink that answer at once (4 frames). Robot-ticks/s over ``ticks`` ticks."""
+    tick's frames (19) and waits for every TICK_DONE; the robots are processes running the
+    firmware's CanLink that answer at once with 4 fixed frames (the counterpart of the zenoh
+    floor's tools.bench_echo). Robot-ticks/s over ``ticks`` ticks."""
     import threading
 
     from hostsim.transport import CanTransport, channel_name

@@ -162,10 +162,12 @@ class _Recording:
 _HELLO, _OPEN, _RAW, _BIN = "hello", "open", "raw", "bin"
 
 
-class _TcpNode(Node, asyncio.Protocol):
+class _TcpNode(Node, asyncio.BufferedProtocol):
     """One client connection (a node once it has opened a channel): socketcand's text raw mode,
-    or shoal's binary mode."""
+    or shoal's binary mode. A buffered protocol: asyncio reads into one buffer per connection
+    (a plain Protocol costs a fresh 256 KiB bytes object per read)."""
     kind = "tcp"
+    _READ_SIZE = 1 << 16
 
     def __init__(self, hub: "CanHub") -> None:   # noqa: super().__init__ deferred until open
         self.hub = hub
@@ -180,8 +182,10 @@ class _TcpNode(Node, asyncio.Protocol):
         self.malformed = 0
         self.connected = True
         self.peer = "?"
+        self._rbuf = bytearray(self._READ_SIZE)
+        self._rview = memoryview(self._rbuf)
 
-    # asyncio.Protocol
+    # asyncio.BufferedProtocol
     def connection_made(self, transport) -> None:
         self.transport = transport
         sock = transport.get_extra_info("socket")
@@ -203,8 +207,14 @@ class _TcpNode(Node, asyncio.Protocol):
         self.connected = False
         self.transport = None
 
+    def get_buffer(self, sizehint: int) -> memoryview:
+        return self._rview
+
+    def buffer_updated(self, nbytes: int) -> None:
+        self.data_received(bytes(self._rview[:nbytes]))
+
     def data_received(self, data: bytes) -> None:
-        now = self.hub._loop.time()
+        now = None if self.hub.clock == EMULATED else self.hub._loop.time()
         if self.state == _BIN:
             self._binary(data, now)
             return
@@ -244,7 +254,7 @@ class _TcpNode(Node, asyncio.Protocol):
         elif rest:
             buf += rest
 
-    def _binary(self, data: bytes, now: float) -> None:
+    def _binary(self, data: bytes, now: float | None) -> None:
         buf = self.buf
         if buf:
             buf += data
@@ -362,14 +372,22 @@ class _TcpNode(Node, asyncio.Protocol):
 class _EndpointNode(Node):
     kind = "endpoint"
 
-    def __init__(self, hub, channel, name, on_frame, q) -> None:
+    def __init__(self, hub, channel, name, on_frame, q, on_raw=None) -> None:
         super().__init__(hub, channel, name)
         self.on_frame = on_frame
+        self.on_raw = on_raw
         self.queue = q
 
     def deliver(self, can_id: int, data: bytes, ext: bool, end: float, sender: Node) -> None:
-        frame = CanFrame(can_id, data, end, ext, sender.name, self.channel.name)
         self.received += 1
+        if self.on_raw is not None:
+            try:
+                self.on_raw(can_id, data, ext, end)
+            except Exception:                      # a faulty callback never stops the hub
+                self.rx_dropped += 1
+                log.exception("on_raw callback of %s/%s failed", self.channel.name, self.name)
+            return
+        frame = CanFrame(can_id, data, end, ext, sender.name, self.channel.name)
         if self.on_frame is not None:
             try:
                 self.on_frame(frame)
@@ -532,9 +550,10 @@ class CanHub:
         return self
 
     def _run(self, ready: concurrent.futures.Future) -> None:
-        if self.precise_timers:
+        precise = self.precise_timers and self.clock == WALL    # emulated: no timers to wait for
+        if precise:
             _reduce_timer_slack()
-        sel = _PreciseEpollSelector() if self.precise_timers else selectors.DefaultSelector()
+        sel = _PreciseEpollSelector() if precise else selectors.DefaultSelector()
         loop = asyncio.SelectorEventLoop(sel)
         self._loop = loop
         asyncio.set_event_loop(loop)
@@ -613,16 +632,19 @@ class CanHub:
 
     def attach(self, channel: str, name: str = "devices", *,
                on_frame: Callable[[CanFrame], None] | None = None,
-               queue: "queue.SimpleQueue | queue.Queue | None" = None) -> Endpoint:
+               queue: "queue.SimpleQueue | queue.Queue | None" = None,
+               on_raw: Callable[[int, bytes, bool, float], None] | None = None) -> Endpoint:
         """An in-process node on ``channel`` (created if needed). Received frames go to
-        ``on_frame`` (hub thread) if given, else to ``queue`` (a new SimpleQueue by default)."""
+        ``on_raw(can_id, data, extended, timestamp)`` if given (hub thread, no ``CanFrame``
+        made: the host's devices), else to ``on_frame`` (hub thread), else to ``queue`` (a new
+        SimpleQueue by default)."""
         if not _CHANNEL_RE.match(channel):
             raise ValueError(f"bad channel name {channel!r}")
         q = queue if queue is not None else _new_queue()
 
         def _attach():
             ch = self._channel_for(channel, force=True)
-            node = _EndpointNode(self, ch, self._unique_name(ch, name), on_frame, q)
+            node = _EndpointNode(self, ch, self._unique_name(ch, name), on_frame, q, on_raw)
             ch.add(node)
             return node
         return Endpoint(self, self._call(_attach))

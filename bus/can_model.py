@@ -167,6 +167,8 @@ class Node:
         self.rx_dropped = 0      # frames it could not take (slow reader, full queue)
         self.delay = DelayHistogram()
         self.connected = True
+        self._others: list[Node] | None = None   # the channel's other nodes, cached ...
+        self._others_of = None                   # ... for this membership (Channel.nodes_version)
 
     def submit(self, can_id: int, data: bytes, ext: bool, now: float) -> bool:
         return self.submit_many(((can_id, data, ext),), now) == 1
@@ -238,7 +240,10 @@ class Node:
         exact = ch.exact
         table = ch.bits_table
         rate = ch.bitrate
-        others = [n for n in ch.nodes if n is not self]
+        others = self._others
+        if others is None or self._others_of is not ch.nodes_version:
+            others = self._others = [n for n in ch.nodes if n is not self]
+            self._others_of = ch.nodes_version
         starts = self.starts
         h = self.delay
         bins = h.bins
@@ -350,6 +355,7 @@ class Channel:
         self.emulated = clock == EMULATED
         self.enow = 0.0                     # emulated: the latest instant the channel reached
         self.nodes: list[Node] = []
+        self.nodes_version = object()           # replaced at every change of membership
         self.departed: list[Node] = []
         self.current: Pending | None = None
         self.bus_free = 0.0
@@ -626,10 +632,12 @@ class Channel:
     def add(self, node: Node) -> None:
         node.present = max(node.present, self.enow)
         self.nodes.append(node)
+        self.nodes_version = object()
 
     def remove(self, node: Node) -> None:
         if node in self.nodes:
             self.nodes.remove(node)
+            self.nodes_version = object()
             node.discarded += len(node.txq)
             node.txq.clear()
             node.connected = False

@@ -178,8 +178,10 @@ class CanLink(RobotLink):
         batch, self._batch = self._batch, []
         return batch
 
-    def recv(self, timeout_s: float) -> list[Frame] | None:
-        end = time.monotonic() + timeout_s
+    def recv(self, timeout_s: float | None) -> list[Frame] | None:
+        """One batch, closed by CLOCK_TICK; None on timeout (``timeout_s`` None: wait for one) or
+        once the bus closed. It cannot be woken: the runtime polls with ``recv_timeout_s``."""
+        end = time.monotonic() + (1e9 if timeout_s is None else timeout_s)
         if self._fast:
             q = self._rxq
             while not self._stopped:

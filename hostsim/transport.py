@@ -107,7 +107,6 @@ class CanTransport(HostTransport):
         self.hub, self.lockstep = hub, lockstep
         self.endpoints: list = []
         self.answers: queue.SimpleQueue = queue.SimpleQueue()
-        self._partial: list[list[tuple[int, bytes]]] = []
         self._joined: set[int] = set()
         self._lock = threading.Lock()
         self._outbox: list = []            # lockstep: (endpoint, frames, at) not yet handed over
@@ -115,30 +114,33 @@ class CanTransport(HostTransport):
 
     def start(self, n: int, on_robot: RobotCallback) -> None:
         self._on_robot = on_robot
-        self._partial = [[] for _ in range(n)]
         for rid in range(n):
             self.hub.add_channel(channel_name(rid))
             self.endpoints.append(self.hub.attach(channel_name(rid), "devices",
-                                                  on_frame=lambda f, rid=rid: self._on_frame(rid, f)))
+                                                  on_raw=self._receiver(rid)))
 
-    def _on_frame(self, rid: int, f) -> None:
-        """On the hub's thread: collect a robot's frames until its TICK_DONE closes an answer."""
-        if f.is_extended_id:
-            self.malformed += 1
-            return
-        if f.can_id == m.FwHello.CAN_ID:
-            with self._lock:
-                self._joined.add(rid)
-            self._on_robot(rid, True)
-            return
-        if not self.lockstep:            # real time: a device acts on each frame as it arrives
-            self.answers.put((rid, pack([(f.can_id, f.data)])))
-            return
-        buf = self._partial[rid]
-        buf.append((f.can_id, f.data))
-        if f.can_id == m.TickDone.CAN_ID:
-            self._partial[rid] = []
-            self.answers.put((rid, pack(buf)))
+    def _receiver(self, rid: int):
+        """Robot ``rid``'s frames, on the hub's thread: collected until its TICK_DONE closes an
+        answer (in real time, each frame as it arrives, as a device would act on it)."""
+        buf: list[tuple[int, bytes]] = []
+        put = self.answers.put
+        hello, done = m.FwHello.CAN_ID, m.TickDone.CAN_ID
+
+        def on_raw(can_id: int, data: bytes, ext: bool, _ts: float) -> None:
+            if ext:
+                self.malformed += 1
+            elif can_id == hello:
+                with self._lock:
+                    self._joined.add(rid)
+                self._on_robot(rid, True)
+            elif not self.lockstep:
+                put((rid, pack([(can_id, data)])))
+            else:
+                buf.append((can_id, data))
+                if can_id == done:
+                    put((rid, pack(buf)))
+                    buf.clear()
+        return on_raw
 
     def poll(self) -> None:
         """A robot whose socket connection closed has died."""
