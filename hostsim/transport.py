@@ -101,7 +101,8 @@ class CanTransport(HostTransport):
     In lockstep the devices name each tick's instant (the CLOCK_TICK's sim time) as the frames'
     enqueue time, which an emulated hub (bus.can_model) uses as its clock: bus load and queueing
     delays then describe the bus at the scenario's control rate. The tick's frames for every
-    robot go to the hub in one hop, when the host starts waiting for the answers."""
+    robot go to the hub in one hop, once every joined robot has its bundle (or when the host
+    starts waiting for the answers, if fewer are alive than joined)."""
 
     def __init__(self, hub, lockstep: bool = True) -> None:
         self.hub, self.lockstep = hub, lockstep
@@ -185,6 +186,8 @@ class CanTransport(HostTransport):
             return
         frames, at = self._frames(bundle)
         self._outbox.append((self.endpoints[rid], frames, at))
+        if len(self._outbox) >= len(self._joined):     # every robot's bundle: hand them over now
+            self._flush()                                # (else at the first recv/drain/poll)
 
     def _flush(self) -> None:
         if self._outbox:
