@@ -5,8 +5,8 @@
   * ``CanTransport``    - on the CAN hub: one channel per robot, the simulator's devices attached
     as an in-process node on each. The host's frames enter arbitration like any node's; a robot's
     answer is the frames it sent up to its TICK_DONE (in real time, each frame as it arrives, as
-    a device would act on it); FW_HELLO is its join, its socketcand
-    connection closing is its death, RUN_CONTROL the end of the run.
+    a device would act on it); FW_HELLO is its join, its socket connection closing is its
+    death, RUN_CONTROL the end of the run.
 
 Both deliver answers as ``(robot_id, bundle_bytes)`` so the clock code is one.
 """
@@ -24,6 +24,7 @@ from bus.robot_link import END_OF_RUN_BUNDLE
 
 RobotCallback = Callable[[int, bool], None]     # (robot id, alive)
 _WAKE = (-1, b"")
+_CLOCK_TICK_ID, _CLOCK_TICK = m.ClockTick.CAN_ID, m.ClockTick.FMT
 
 
 class HostTransport:
@@ -95,58 +96,106 @@ def channel_name(rid: int) -> str:
 
 
 class CanTransport(HostTransport):
-    """``CanTransport(hub)``: the simulator's devices on every robot's channel of ``hub``."""
+    """``CanTransport(hub)``: the simulator's devices on every robot's channel of ``hub``.
+
+    In lockstep the devices name each tick's instant (the CLOCK_TICK's sim time) as the frames'
+    enqueue time, which an emulated hub (bus.can_model) uses as its clock: bus load and queueing
+    delays then describe the bus at the scenario's control rate. The tick's frames for every
+    robot go to the hub in one hop, once every joined robot has its bundle (or when the host
+    starts waiting for the answers, if fewer are alive than joined)."""
 
     def __init__(self, hub, lockstep: bool = True) -> None:
         self.hub, self.lockstep = hub, lockstep
         self.endpoints: list = []
         self.answers: queue.SimpleQueue = queue.SimpleQueue()
-        self._partial: list[list[tuple[int, bytes]]] = []
         self._joined: set[int] = set()
         self._lock = threading.Lock()
+        self._outbox: list = []            # lockstep: (endpoint, frames, at) not yet handed over
         self.malformed = 0
 
     def start(self, n: int, on_robot: RobotCallback) -> None:
         self._on_robot = on_robot
-        self._partial = [[] for _ in range(n)]
         for rid in range(n):
             self.hub.add_channel(channel_name(rid))
             self.endpoints.append(self.hub.attach(channel_name(rid), "devices",
-                                                  on_frame=lambda f, rid=rid: self._on_frame(rid, f)))
+                                                  on_raw=self._receiver(rid)))
 
-    def _on_frame(self, rid: int, f) -> None:
-        """On the hub's thread: collect a robot's frames until its TICK_DONE closes an answer."""
-        if f.is_extended_id:
-            self.malformed += 1
-            return
-        if f.can_id == m.FwHello.CAN_ID:
-            with self._lock:
-                self._joined.add(rid)
-            self._on_robot(rid, True)
-            return
-        if not self.lockstep:            # real time: a device acts on each frame as it arrives
-            self.answers.put((rid, pack([(f.can_id, f.data)])))
-            return
-        buf = self._partial[rid]
-        buf.append((f.can_id, f.data))
-        if f.can_id == m.TickDone.CAN_ID:
-            self._partial[rid] = []
-            self.answers.put((rid, pack(buf)))
+    def _receiver(self, rid: int):
+        """Robot ``rid``'s frames, on the hub's thread: collected until its TICK_DONE closes an
+        answer (in real time, each frame as it arrives, as a device would act on it)."""
+        buf: list[tuple[int, bytes]] = []
+        put = self.answers.put
+        hello, done = m.FwHello.CAN_ID, m.TickDone.CAN_ID
+
+        def on_raw(can_id: int, data: bytes, ext: bool, _ts: float) -> None:
+            if ext:
+                self.malformed += 1
+            elif can_id == hello:
+                with self._lock:
+                    self._joined.add(rid)
+                self._on_robot(rid, True)
+            elif not self.lockstep:
+                put((rid, pack([(can_id, data)])))
+            else:
+                buf.append((can_id, data))
+                if can_id == done:
+                    put((rid, pack(buf)))
+                    buf.clear()
+        return on_raw
 
     def poll(self) -> None:
-        """A robot whose socketcand connection closed has died."""
+        """A robot whose socket connection closed has died."""
+        self._flush()
         with self._lock:
             joined = sorted(self._joined)
+        if not joined:
+            return
+        counts = self.hub.client_counts([channel_name(rid) for rid in joined])
         for rid in joined:
-            if self.hub.clients(channel_name(rid)) == 0:
+            if counts.get(channel_name(rid), 0) == 0:
                 with self._lock:
                     self._joined.discard(rid)
                 self._on_robot(rid, False)
 
+    @staticmethod
+    def _frames(bundle: bytes) -> tuple[list[tuple[int, bytes, bool]], float | None]:
+        """A bundle (bus.frames' layout: u16 id, u8 dlc, data) as the hub's ``(can_id, data,
+        extended)`` frames, checked as ``bus.frames.unpack`` checks them, and the sim time of its
+        CLOCK_TICK if it has one."""
+        out = []
+        at = None
+        pos, end = 0, len(bundle)
+        while pos < end:
+            if end - pos < 3:
+                raise m.MalformedFrame(f"bundle truncated at byte {pos}")
+            can_id = bundle[pos] | bundle[pos + 1] << 8
+            dlc = bundle[pos + 2]
+            pos += 3
+            if dlc > m.MAX_DLC or can_id > 0x7FF or pos + dlc > end:
+                raise m.MalformedFrame(f"bad frame header at byte {pos - 3}: id 0x{can_id:X} dlc {dlc}")
+            data = bundle[pos:pos + dlc]
+            pos += dlc
+            if can_id == _CLOCK_TICK_ID and dlc == _CLOCK_TICK.size:
+                at = _CLOCK_TICK.unpack(data)[1] / 1000.0
+            out.append((can_id, data, False))
+        return out, at
+
     def send(self, rid: int, bundle: bytes) -> None:
-        self.endpoints[rid].send_many(unpack(bundle))
+        if not self.lockstep:
+            self.endpoints[rid].send_many(unpack(bundle))
+            return
+        frames, at = self._frames(bundle)
+        self._outbox.append((self.endpoints[rid], frames, at))
+        if len(self._outbox) >= len(self._joined):     # every robot's bundle: hand them over now
+            self._flush()                                # (else at the first recv/drain/poll)
+
+    def _flush(self) -> None:
+        if self._outbox:
+            items, self._outbox = self._outbox, []
+            self.hub.send_batch(items, validate=False)
 
     def recv(self, timeout_s: float):
+        self._flush()
         try:
             item = self.answers.get(timeout=timeout_s)
         except queue.Empty:
@@ -154,6 +203,7 @@ class CanTransport(HostTransport):
         return None if item is _WAKE else item
 
     def drain(self):
+        self._flush()
         out = []
         while True:
             try:
@@ -167,6 +217,6 @@ class CanTransport(HostTransport):
         self.answers.put(_WAKE)
 
     def end_of_run(self) -> None:
+        self._flush()
         frame = m.encode(m.RunControl(m.RUN_END))
-        for ep in self.endpoints:
-            ep.send_many([frame])
+        self.hub.send_batch([(ep, [frame], None) for ep in self.endpoints])
