@@ -3,8 +3,9 @@
 ``RobotLink`` hands the runtime batches of frames and sends its frames, and tells it when the
 host is gone or the run is over. Two implementations, one contract:
 
-  * ``BundleLink`` - on a pub/sub ``Bus`` (zenoh; the in-process bus in tests): the robot's frames travel bundled, one publication a tick each way, on
-    ``shoal/<run>/robot/K/{rx,tx}``; the host's liveliness token and ``host/ctl`` end the run.
+  * ``BundleLink`` - on a pub/sub ``Bus`` (zenoh; the in-process bus in tests): the robot's
+    frames travel bundled, one publication a tick each way, on ``shoal/<run>/robot/K/{rx,tx}``;
+    a bundle of one RUN_CONTROL end frame, or the host's liveliness token going, ends the run.
   * ``CanLink``   - the frames travel on a python-can bus (the hub's channel through shoal's
     binary interface, a batch per write, or through socketcand frame by frame, or a real adapter:
     a configuration change). A batch ends at CLOCK_TICK (lockstep's

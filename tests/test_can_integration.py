@@ -30,13 +30,12 @@ def test_can_and_zenoh_give_the_same_lockstep_trajectory(run):
         assert ch["clock"] == "emulated" and ch["client_modes"] == ["binary"]
 
 
-def test_stock_socketcand_robots_give_the_same_run(run, monkeypatch):
+def test_stock_socketcand_robots_give_the_same_run(run):
     """The robots on python-can's stock socketcand client, frame by frame in text: the same
     trajectory as on shoal's interface and, the bus being emulated in lockstep, the same bus
     statistics to the last bit (frames, load, queueing delays)."""
     fast = run("polygon", robots=3, duration_s=5.0, seed=4, bus="can")
-    monkeypatch.setenv("SHOAL_CAN_INTERFACE", "socketcand")
-    text = run("polygon", robots=3, duration_s=5.0, seed=4, bus="can")
+    text = run("polygon", 'can.interface="socketcand"', robots=3, duration_s=5.0, seed=4, bus="can")
     assert text.metrics["completed"] and not text.failed and text.metrics["deadline_misses"] == 0
     assert text.metrics["trajectory_sha256"] == fast.metrics["trajectory_sha256"]
     strip = lambda can: {k: {f: v for f, v in ch.items() if f != "client_modes"} for k, ch in can.items()}

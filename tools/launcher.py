@@ -121,7 +121,7 @@ def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *,
     params = dict(sc.app.params)          # the app's DEFAULTS with the scenario's values
     if sc.run.bus == "can":
         host, port = endpoint.rsplit(":", 1)
-        where = ["--channel", channel_name(robot_id), "--can-interface", can_interface(),
+        where = ["--channel", channel_name(robot_id), "--can-interface", sc.can.interface,
                  "--can-host", host, "--can-port", port]
     else:
         where = ["--connect", endpoint]
@@ -165,20 +165,6 @@ def _below_the_host(pid: int) -> None:
         os.setpriority(os.PRIO_PROCESS, pid, min(19, os.getpriority(os.PRIO_PROCESS, 0) + ROBOT_NICE))
     except OSError:
         pass
-
-
-CAN_INTERFACES = ("shoal", "socketcand")
-CAN_INTERFACE = "shoal"     # the robots' python-can interface on --bus can: the hub's binary mode
-
-
-def can_interface() -> str:
-    """The python-can interface robots use on the CAN hub: ``shoal`` (binary, batched;
-    bus.can_interface) unless ``SHOAL_CAN_INTERFACE=socketcand`` asks for the stock text
-    protocol. Both reach the same channels and give the same lockstep trajectory."""
-    name = os.environ.get("SHOAL_CAN_INTERFACE", "").strip() or CAN_INTERFACE
-    if name not in CAN_INTERFACES:
-        raise ValueError(f"SHOAL_CAN_INTERFACE={name!r}: the hub speaks {' or '.join(CAN_INTERFACES)}")
-    return name
 
 
 def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,

@@ -202,6 +202,8 @@ class CanConfig:
     bitrate: int = 500_000          # bit/s
     stuffing: str = "worst"         # "worst" (worst-case bit stuffing) | "none" | "exact"
     tx_queue_len: int = 64          # frames a node may have pending; past it frames are dropped
+    interface: str = "shoal"        # the robots' python-can interface to the hub: "shoal" (binary,
+                                    # batched) | "socketcand" (python-can's stock text client)
 
 
 @dataclass(frozen=True)
@@ -606,7 +608,7 @@ def validate_scenario(raw: Mapping, *, label: str = "<dict>", source: str = "<di
 
 
 _CAN_CHECKS: dict[str, Check] = {"bitrate": _int(1000, 10_000_000), "stuffing": _choice("worst", "none", "exact"),
-                                 "tx_queue_len": _int(1, 100_000)}
+                                 "tx_queue_len": _int(1, 100_000), "interface": _choice("shoal", "socketcand")}
 
 
 _LINK_CHECKS: dict[str, Check] = {
