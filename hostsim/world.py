@@ -373,8 +373,8 @@ class World:
                   & (ry > bbox[None, :, 1] - grow) & (ry < bbox[None, :, 3] + grow))
         for a, p in zip(*np.nonzero(inside)):
             ea, eb = self._base[4][p] if self._moving_k else self._poly_edges[p]
-            px = (x[:first, a] - po[:, p, 0])[:, None]                  # (M', 1) against (S,)
-            py = (y[:first, a] - po[:, p, 1])[:, None]
+            px = (x[:first, a] - po[:first, p, 0])[:, None]            # (M', 1) against (S,)
+            py = (y[:first, a] - po[:first, p, 1])[:, None]
             d2 = _point_segment_dist2(px, py, ea[:, 0], ea[:, 1], eb[:, 0], eb[:, 1]).min(axis=1)
             inner = (np.sum(_crossings(px, py, ea[:, 0], ea[:, 1], eb[:, 0], eb[:, 1]), axis=1) % 2) == 1
             first = _first_row(inner | (np.sqrt(d2) - r < TOUCH_M), first)

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from hostsim.kinematics import diff_drive_steps, integrate_diff_drive
@@ -88,6 +88,7 @@ def worlds():
 @pytest.mark.parametrize("world_index", range(4))
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 9))
+@example(seed=3658, n=8)          # a second polygon candidate after the first one shortened the rows
 def test_first_touch_says_where_resolve_collisions_can_act(world_index, seed, n):
     """Rows before first_touch's answer are left exactly as they are by resolve_collisions, with
     no contacts; the row it names is one resolve_collisions acts on or the 1 nm guard band."""
