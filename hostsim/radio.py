@@ -25,6 +25,9 @@ queue per receiver, so ``deliver`` pops what is due without visiting every link.
 spec is clean and that need no shadowing draw skip the Link object altogether (same
 behaviour, same counters, no draws).
 
+Observers: with ``drop_log`` set to a list, every dropped copy is appended to it as
+(t_s, src, dsts, cause) (recorders read it; the channel's behaviour and draws are unchanged).
+
 Spec per pair: ``per_robot[i]`` overrides ``spec`` for links from or to robot i; when both ends
 have an override, the sender's wins (``spec_for(src, dst)``).
 
@@ -41,7 +44,7 @@ from typing import Sequence
 
 import numpy as np
 
-from bus.impairments import DUE_EPS_S, Link, LinkSpec, LinkStats, Window, link_rng
+from bus.impairments import CAUSE_BURST, CAUSE_RANDOM, DUE_EPS_S, Link, LinkSpec, LinkStats, Window, link_rng
 
 CAUSE_RANGE = "range"
 CAUSE_BLOCKED = "blocked"
@@ -228,6 +231,9 @@ class RadioChannel:
         self._direct_count = 0
         self._direct_sorted = True       # batch appended in ascending src order
         self._direct_src = -1
+        # Observers (recorders): when a list, every dropped copy is appended as
+        # (t_s, src, dsts (ndarray), cause); None (the default) records nothing.
+        self.drop_log: list | None = None
 
     # ------------------------------------------------------------------ links
     def spec_for(self, src: int, dst: int) -> LinkSpec:
@@ -366,6 +372,8 @@ class RadioChannel:
                 stats.sent += k
                 stats.count_drop(CAUSE_PARTITION, k)
                 keep &= ~cut
+                if self.drop_log is not None:
+                    self.drop_log.append((t_s, src, dsts[cut], CAUSE_PARTITION))
         if self.line_of_sight and keep.any():
             if world is None:
                 raise ValueError("line_of_sight needs the world")
@@ -378,6 +386,8 @@ class RadioChannel:
                 stats.sent += k
                 stats.count_drop(CAUSE_BLOCKED, k)
                 keep[idx[hit]] = False
+                if self.drop_log is not None:
+                    self.drop_log.append((t_s, src, dsts[idx[hit]], CAUSE_BLOCKED))
         pl = self.path_loss
         margin = None
         if pl is not None and keep.any():
@@ -389,6 +399,8 @@ class RadioChannel:
                     stats.sent += k
                     stats.count_drop(CAUSE_RANGE, k)
                     keep &= ~far
+                    if self.drop_log is not None:
+                        self.drop_log.append((t_s, src, dsts[far], CAUSE_RANGE))
         idx = np.flatnonzero(keep)
         if len(idx) == 0:
             return
@@ -414,8 +426,18 @@ class RadioChannel:
             lk = links.get((src, dst)) or self.link(src, dst)
             if sigma > 0.0 and lk.rng.gauss(0.0, sigma) > margins[n_i]:
                 lk.drop(payload, CAUSE_RANGE)
+                if self.drop_log is not None:
+                    self.drop_log.append((t_s, src, np.array([dst]), CAUSE_RANGE))
                 continue
-            for due, lat_ms in lk.decide(t_s):
+            if self.drop_log is None:
+                fates = lk.decide(t_s)
+            else:
+                bursts = stats.dropped_by_cause.get(CAUSE_BURST, 0)
+                fates = lk.decide(t_s)
+                if not fates:                        # lost by its Link: a burst or at random
+                    cause = CAUSE_BURST if stats.dropped_by_cause.get(CAUSE_BURST, 0) != bursts else CAUSE_RANDOM
+                    self.drop_log.append((t_s, src, np.array([dst]), cause))
+            for due, lat_ms in fates:
                 heapq.heappush(queue[dst], (due, src, seq, lat_ms, payload))
                 seq += 1
         self._seq = seq

@@ -47,7 +47,9 @@ class TickReadings:
     ``sense``; for observers such as recorders: read it, never keep or change it). RAB readings
     of all robots in one piece: robot i's are [start[i], start[i] + rab_counts[i]) of rab_ids,
     rab_ranges_m, rab_bearings_rad (after injected faults); proximity_m (N, beams);
-    radio[dst]: the (src, payload) copies delivered to each robot this tick."""
+    radio[dst]: the (src, payload) copies delivered to each robot this tick; pose (N, 3) the
+    localisation readings [x m, y m, theta rad] (NaN for a robot not sensed), None when no
+    localisation sensor is fitted."""
     tick: int
     t_s: float
     rab_ids: np.ndarray
@@ -56,6 +58,7 @@ class TickReadings:
     rab_counts: np.ndarray
     proximity_m: np.ndarray
     radio: list
+    pose: np.ndarray | None = None
 
     @property
     def rab_starts(self) -> np.ndarray:
@@ -145,7 +148,8 @@ class Simulator:
         prox = self.prox.read(self.poses, self.world, self.spec.body_radius_m, self.prox_rngs)
         prox_data, prox_size = encode_proximity_all(prox)
         radio = self._radio_frames()
-        self.last = TickReadings(tick, self.t_s, *readings, prox, self._last_delivered)
+        self.last = TickReadings(tick, self.t_s, *readings, prox, self._last_delivered,
+                                 None if self.pose_noise is None else np.full((n, 3), np.nan))
         heartbeat = self.t_s - self._last_heartbeat_s >= HEARTBEAT_PERIOD_S - 1e-9
         if heartbeat:
             self._last_heartbeat_s = self.t_s
@@ -216,6 +220,7 @@ class Simulator:
             dx, dy, dth = self.pose_rngs[i].normal(0.0, 1.0, 3) * (sp, sp, sh)
             x, y, th = x + dx, y + dy, math.atan2(math.sin(th + dth), math.cos(th + dth))
         self._pose_seq = (self._pose_seq + 1) & 0xFFFFFFFF
+        self.last.pose[i] = (x, y, th)          # for observers (TickReadings.pose)
         return pack([m.encode(m.PoseXY(float(x), float(y))), m.encode(m.PoseTheta(float(th), self._pose_seq))])
 
     def _radio_frames(self) -> list[bytes]:
