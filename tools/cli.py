@@ -2,6 +2,8 @@
 
   shoal run SCENARIO [--robots N] [--clock lockstep|realtime] [--duration S] [--seed K]
                      [--bus zenoh] [--out DIR] [--set key=value ...]
+                     [--no-record | --record full] [--live [PORT]]
+  shoal view RESULTS  open a run's replay.html in a browser (or print its path)
   shoal demo         the built-in ``polygon`` scenario (8 robots, random start)
   shoal list         the built-in scenarios
   shoal sweep SCENARIO --param KEY=V1,V2 [--param ...] [--seeds 5] [--jobs J] [--out DIR]
@@ -80,6 +82,15 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--record-can", action="store_true",
                    help="capture every robot's CAN channel to DIR/can/robotK.log (candump format)")
     p.add_argument("--out", type=Path, help="results folder (default results/NAME-TIME-PID)")
+    w = p.add_argument_group("watching (run.mcap, replay.html, live)")
+    rec = w.add_mutually_exclusive_group()
+    rec.add_argument("--record", choices=["default", "full"], default="default",
+                     help="run.mcap's level: full adds every range-and-bearing reading and proximity beam")
+    rec.add_argument("--no-record", dest="record", action="store_const", const="off",
+                     help="no run.mcap (replay.html then has no sensed links)")
+    w.add_argument("--live", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the run as a Foxglove WebSocket on ws://127.0.0.1:PORT while it runs "
+                        "(default 8765; 0 picks a free port)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any scenario key, e.g. --set app.params.edge_m=0.8 (repeatable)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -114,7 +125,7 @@ def cmd_run(args: argparse.Namespace, scenario: str) -> int:
 
     try:
         outcome = run_scenario(sc, out, progress=progress, log=log, external=frozenset(args.external),
-                               record_can=args.record_can)
+                               record_can=args.record_can, record=args.record, live_port=args.live)
     except ValueError as exc:
         print(f"shoal: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -131,6 +142,25 @@ def cmd_run(args: argparse.Namespace, scenario: str) -> int:
     return EXIT_REALTIME_NOT_KEPT if rt and not rt["kept"] else EXIT_OK
 
 
+def cmd_view(results: Path) -> int:
+    """Open replay.html with the desktop's browser; without a display, print its path."""
+    import os
+    page = results if results.suffix == ".html" else results / "replay.html"
+    if not page.is_file():
+        print(f"shoal: no replay page at {page}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    url = page.resolve().as_uri()
+    has_display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")) or sys.platform in ("darwin", "win32")
+    if has_display:
+        import webbrowser
+        if webbrowser.open(url):
+            print(f"shoal: opened {url}", file=sys.stderr)
+            return EXIT_OK
+    print(page.resolve())
+    print(f"shoal: no display to open a browser on; open {url} in any browser", file=sys.stderr)
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="shoal", description="Run a robot swarm as firmware processes over a real bus.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -140,6 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     demo = sub.add_parser("demo", help="run the built-in polygon scenario")
     add_run_args(demo)
     sub.add_parser("list", help="list the built-in scenarios")
+    view = sub.add_parser("view", help="open a run's replay.html in a browser (or print its path)")
+    view.add_argument("results", type=Path, help="a results folder (or its replay.html)")
     from . import sweep as sweep_mod
     sweep_mod.add_arguments(sub.add_parser("sweep", help="run a grid of parameters x seeds; CSV and plot"))
     from .bench import REALTIME_CASE, SECTIONS
@@ -157,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args, "polygon")
         if args.command == "sweep":
             return sweep_mod.run(args)
+        if args.command == "view":
+            return cmd_view(args.results)
         if args.command == "list":
             names = builtin_scenarios()
             width = max(map(len, names))

@@ -12,6 +12,7 @@ import os
 import contextlib
 import secrets
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -34,6 +35,7 @@ from hostsim.world import World, world_from_tables
 
 from . import results as res
 from .scenario import Scenario, geometry_of
+from .watch import Watch
 
 EXIT_GRACE_S = 5.0          # robots must exit this long after the end of the run (they take
                             # ~0.3 s; the rest is room for a loaded machine) ...
@@ -257,13 +259,16 @@ def _channel_summary(st: dict) -> dict:
 
 def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                  external: frozenset[int] = frozenset(), record_can: bool = False,
-                 on_joined=None, on_tick=None) -> RunOutcome:
+                 on_joined=None, on_tick=None, record: str = "default",
+                 live_port: int | None = None) -> RunOutcome:
     """Run ``sc`` to its end (or until Ctrl-C) and write the results folder ``out_dir``.
     Robots in ``external`` are not spawned: the host waits for firmwares the user starts (with
     the printed command), as with a board on a bench or a firmware under a debugger.
     ``on_joined(robots)`` is called with the robot processes once all have joined, and
     ``on_tick(tick, sim)`` after each control tick's sensor bundles are out (``sim.last`` holds
-    what the devices reported; an observer reads, never changes, the simulator)."""
+    what the devices reported; an observer reads, never changes, the simulator).
+    ``record``: run.mcap's level ("default", "full", "off"); ``live_port``: serve the run's
+    channels as a Foxglove WebSocket on 127.0.0.1:PORT (0: any free port) while it runs."""
     bad = sorted(k for k in external if not 0 <= k < sc.run.robots)
     if bad:
         raise ValueError(f"--external {bad[0]}: robot ids are 0..{sc.run.robots - 1}")
@@ -272,18 +277,25 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
     sim = build_simulator(sc)
     sim.set_telemetry(len(telemetry_names(sc)))
     run_id = "r" + secrets.token_hex(6)
+    # Watching (tools.watch): run.mcap, --live and replay.html; observers of the simulator only.
+    watch = Watch(sc, sim, record=record, live_port=live_port, telemetry_names=telemetry_names(sc), log=log)
+    observe = watch.on_tick if on_tick is None else (lambda k, s: (watch.on_tick(k, s), on_tick(k, s)))
+    capture_can = sc.run.bus == "can" and record != "off"     # run.mcap's CAN frames come from the captures
     previous = signal.signal(signal.SIGTERM, _raise_interrupted)
     robots: list[RobotProcess] = []
     result = None
     extra: dict = {}
     wall0 = time.monotonic()
     try:
-        with open_transport(sc, run_id, out_dir, record_can, extra) as (transport, endpoint):
+        with open_transport(sc, run_id, out_dir, record_can or capture_can, extra) as (transport, endpoint):
+            extra["endpoint"] = {"run_id": run_id, **({"can_hub": endpoint} if sc.run.bus == "can"
+                                                      else {"zenoh_router": endpoint})}
+            log(f"{'CAN hub (socketcand)' if sc.run.bus == 'can' else 'zenoh router'} on {endpoint}, run id {run_id}")
             join_timeout = EXTERNAL_JOIN_TIMEOUT_S if external else sc.run.join_timeout_s
             host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
                         clock=sc.run.clock, deadline_s=sc.run.deadline_s, join_timeout_s=join_timeout,
                         realtime_tolerance_s=sc.run.realtime_tolerance_s, progress=progress, log=log,
-                        on_tick=on_tick)
+                        on_tick=observe)
             for k in sorted(external):
                 log(f"waiting for external robot {k}; start it with:\n  "
                     + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False)))
@@ -307,12 +319,16 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                 extra["exit_s"] = time.monotonic() - t_reap
     finally:
         signal.signal(signal.SIGTERM, previous)
+        watch.stop_live()
     result.extra["total_wall_s"] = time.monotonic() - wall0
     result.extra.update(extra)
     failed = [r for r in robots if r.returncode not in (0,)]
     telemetry = telemetry_names(sc)
     metrics, series = res.compute_metrics(sc, sim, result, failed, telemetry)
     res.write_results(out_dir, sc, result, metrics, series, sim, telemetry)
+    watch.finish(out_dir, sc, sim, result, series, metrics, can_dir=out_dir / "can" if capture_can else None)
+    if capture_can and not record_can:
+        shutil.rmtree(out_dir / "can", ignore_errors=True)
     return RunOutcome(out_dir, metrics, result, robots, failed)
 
 

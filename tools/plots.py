@@ -15,6 +15,40 @@ from .metrics import CONVERGED_E_D, lattice_links
 
 Box = tuple[float, float, float, float]
 
+VIEW_MARGIN_M = 1.0       # room around where the robots went
+WALL_NEAR_M = 1.5         # an arena wall this close to that is drawn (the view reaches it)
+WALL_PAD_M = 0.3          # room outside a wall that is drawn
+
+
+def view_box(poses: np.ndarray, arena: Box | None = None, body_radius_m: float = 0.18,
+             points: Sequence[np.ndarray] = (), margin_m: float = VIEW_MARGIN_M,
+             wall_near_m: float = WALL_NEAR_M) -> Box:
+    """(xmin, ymin, xmax, ymax) m to show: where the robots went (poses (..., 3)) and the
+    ``points`` ((..., 2) arrays, e.g. goals), plus ``margin_m``; a side of the arena within
+    ``wall_near_m`` of that is taken out to just past its wall, and no side goes further out
+    than that (what lies beyond the walls is never shown)."""
+    xy = [np.asarray(poses, dtype=np.float64)[..., :2].reshape(-1, 2)]
+    xy += [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in points]
+    xy = np.concatenate(xy)
+    xy = xy[np.isfinite(xy).all(axis=1)]
+    if not len(xy):
+        return tuple(arena) if arena is not None else (-1.0, -1.0, 1.0, 1.0)
+    pad = margin_m + body_radius_m
+    lo, hi = xy.min(axis=0) - pad, xy.max(axis=0) + pad
+    if arena is not None:
+        a_lo, a_hi = np.array(arena[:2], float), np.array(arena[2:], float)
+        lo = np.where(lo - a_lo < wall_near_m, a_lo - WALL_PAD_M, lo)
+        hi = np.where(a_hi - hi < wall_near_m, a_hi + WALL_PAD_M, hi)
+        lo, hi = np.maximum(lo, a_lo - WALL_PAD_M), np.minimum(hi, a_hi + WALL_PAD_M)
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _set_view(ax, box: Box) -> None:
+    """Show exactly ``box`` at equal aspect (the axes box adapts, so no limit is ignored)."""
+    ax.set_aspect("equal", adjustable="box")
+    ax.set_xlim(box[0], box[2])
+    ax.set_ylim(box[1], box[3])
+
 
 def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
              obstacles: Sequence[Any] = (), arena: Box | None = None,
@@ -51,6 +85,8 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
     _draw_world(left, obstacles, arena, obstacle_offsets)
     _draw_goals(left, goals)
     _draw_trajectories(left, poses, edges, body_radius_m)
+    if poses.ndim == 3 and poses.size:
+        _set_view(left, view_box(poses, arena, body_radius_m, goals))
     if snapshot:
         _draw_lattice(axes[1], t, poses, float(lattice_d_u), body_radius_m, obstacles, arena,
                       obstacle_offsets, goals)
@@ -146,9 +182,7 @@ def _draw_lattice(ax, t, poses, d_u, body_radius_m, obstacles, arena, offsets, g
     for x, y in xy:
         ax.add_patch(Circle((x, y), body_radius_m, fc="0.9", ec="0.2", lw=0.8, zorder=3))
     pad = 1.0 + body_radius_m
-    ax.set_xlim(xy[:, 0].min() - pad, xy[:, 0].max() + pad)
-    ax.set_ylim(xy[:, 1].min() - pad, xy[:, 1].max() + pad)
-    ax.set_aspect("equal", adjustable="datalim")
+    _set_view(ax, (xy[:, 0].min() - pad, xy[:, 1].min() - pad, xy[:, 0].max() + pad, xy[:, 1].max() + pad))
     q = f"{np.mean(good):.2f}" if len(good) else "n/a"
     ax.set_title(f"lattice at t = {t[-1]:.1f} s: quality {q} (green: within 10 % of d_u = {d_u:g} m)",
                  fontsize=9)

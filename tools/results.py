@@ -161,6 +161,7 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         "robots_died": [{"robot": r, "t_s": ts} for r, ts in result.died],
         "robots_failed": [{"robot": r.robot_id, "returncode": r.returncode} for r in failed],
         "trajectory_sha256": mt.trajectory_sha256(t, poses),
+        "endpoints": result.extra.get("endpoint"),       # where tools could attach while it ran
     }
     series: dict[str, np.ndarray] = {}
     if sc.formation.shape == "lattice" and len(t):
@@ -306,6 +307,23 @@ def realtime_line(rt: dict) -> str:
     return "NOT KEPT: " + "; ".join(why) + " -- the results do not show real-time behaviour"
 
 
+def watch_line(out_dir: Path) -> str:
+    """How to look at the run, for the files it has."""
+    how = []
+    if (out_dir / "run.mcap").exists():
+        how.append("run.mcap (open in Foxglove)")
+    if (out_dir / "replay.html").exists():
+        how.append(f"replay.html (shoal view {out_dir})")
+    return ", ".join(how)
+
+
+def endpoints_line(ep: dict) -> str:
+    """Where the run's bus was: the zenoh router (keys under shoal/<run id>/) or the CAN hub."""
+    if "can_hub" in ep:
+        return f"CAN hub socketcand {ep['can_hub']} (channels robot0..), run id {ep['run_id']}"
+    return f"zenoh router {ep['zenoh_router']} (keys shoal/{ep['run_id']}/**)"
+
+
 def summary(metrics: dict, out_dir: Path) -> str:
     m = metrics
     status = "completed" if m["completed"] else ("interrupted" if m["interrupted"] else "incomplete")
@@ -342,7 +360,9 @@ def summary(metrics: dict, out_dir: Path) -> str:
         ("radio messages", f"sent {m['messages']['sent']}, delivered {m['messages']['delivered']}, dropped {m['messages']['dropped']}"),
         ("robots", f"{m['robots_joined']} joined, {len(m['robots_died'])} died, {len(m['robots_failed'])} exited with an error"),
         ("trajectory sha256", m["trajectory_sha256"][:16] + "…"),
+        *([("endpoints", endpoints_line(m["endpoints"]))] if m.get("endpoints") else []),
         ("results", str(out_dir)),
+        *([("watch", watch_line(out_dir))] if watch_line(out_dir) else []),
     ]
     width = max(len(k) for k, _ in rows)
     return "\n".join(f"  {k:<{width}}  {v}" for k, v in rows)
