@@ -37,7 +37,7 @@ class LiveView:
         self._resend.set()
         self.server = foxglove.start_server(name=name, host=LIVE_HOST, port=port, context=self.context,
                                             server_listener=_Listener(self._resend))
-        self.port = self.server.port()
+        self.port = self.server.port
         self.url = f"ws://{LIVE_HOST}:{self.port}"
         self.min_gap_s = 1.0 / max_rate_hz if max_rate_hz > 0 else 0.0
         self.formation = formation
