@@ -174,3 +174,26 @@ def test_watchdog_trips_are_the_bits_that_came_on():
     now = np.array([[bit, bit], [0, bit | 1]])
     assert watchdog_trips(prev, now) == [(0, 0), (1, 1)]
     assert watchdog_trips(None, now) == [(0, 0), (0, 1), (1, 1)]
+
+
+def test_can_run_records_every_frame_raw_and_decoded(tmp_path):
+    """A CAN run: every frame of every robot's channel in /can/robotK (hub's own count), raw and
+    decoded with bus/shoal.dbc, at the sim time of its tick; the captures it was read from are
+    not left behind unless --record-can asked for them."""
+    out = tmp_path / "can"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "run", "polygon", "--robots", "2", "--duration", "2",
+                        "--bus", "can", "--quiet", "--out", str(out)], capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+    assert "CAN hub socketcand 127.0.0.1:" in r.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    _, msgs = read(out / "run.mcap")
+    for ch in ("robot0", "robot1"):
+        frames = by_topic(msgs, f"/can/{ch}")
+        assert len(frames) == metrics["can"][ch]["frames"] > 0
+        names = {m["name"] for _, m in frames}
+        assert {"CLOCK_TICK", "TICK_DONE", "Axis1_Set_Input_Vel", "Axis2_Set_Input_Vel"} <= names
+        for t_ns, m in frames:
+            assert t_ns == int(round(m["t_s"] * 1e9)) and m["t_s"] == pytest.approx(m["tick"] * 0.1)
+            if m["name"] == "CLOCK_TICK":
+                assert m["signals"]["Tick"] == m["tick"] and bytes.fromhex(m["data"])[:4] == m["tick"].to_bytes(4, "little")
+    assert not (out / "can").exists()

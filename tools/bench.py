@@ -238,7 +238,7 @@ def startup_section(say=print) -> dict:
     return {"robot_startup_ms": ms, "robot_rss_mb": mb}
 
 
-SECTIONS = ("lockstep", "realtime", "quality", "can", "startup")
+SECTIONS = ("lockstep", "realtime", "quality", "can", "startup", "recording")
 
 
 def main(sections=SECTIONS, as_json: bool = False, realtime_s: float = REALTIME_CASE[1],
@@ -255,6 +255,9 @@ def main(sections=SECTIONS, as_json: bool = False, realtime_s: float = REALTIME_
         out["can"] = can_section(say=say)
     if "startup" in sections:
         out["startup"] = startup_section(say=say)
+    if "recording" in sections:                       # tools.bench_watch: recording on against off
+        from .bench_watch import recording_section
+        out["recording"] = recording_section(say=say)
     if as_json:
         print(json.dumps(out, indent=1))
     return 0

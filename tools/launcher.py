@@ -329,6 +329,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
     watch.finish(out_dir, sc, sim, result, series, metrics, can_dir=out_dir / "can" if capture_can else None)
     if capture_can and not record_can:
         shutil.rmtree(out_dir / "can", ignore_errors=True)
+    metrics["recording"] = watch.report()
+    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return RunOutcome(out_dir, metrics, result, robots, failed)
 
 

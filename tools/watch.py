@@ -31,6 +31,7 @@ class Watch:
         if self.recorder is not None:
             self.recorder.attach(sim)
         self.live = None
+        self.live_url = None
         self.tick_s = 0.0                  # wall time spent in on_tick (the recording's cost)
         self.finish_s = 0.0                # wall time of finish (encoding, compression, replay)
         if live_port is not None:
@@ -39,6 +40,7 @@ class Watch:
             form = formation_of(sc)
             self.live = LiveView(self.info, live_port, name=f"shoal {sc.name}",
                                  formation=(form[0], form[1]) if form is not None else None)
+            self.live_url = self.live.url
             log(f"live view: {self.live.url} (Foxglove: Open connection -> Foxglove WebSocket; loopback only)")
 
     def on_tick(self, tick: int, sim) -> None:
@@ -47,6 +49,11 @@ class Watch:
         if self.live is not None:
             self.live.on_tick(tick, sim, s)
         self.tick_s += time.perf_counter() - t0
+
+    def report(self) -> dict:
+        """metrics.json's "recording": the level and what watching cost (wall seconds)."""
+        return {"level": self.record, "tick_s": self.tick_s, "finish_s": self.finish_s,
+                "live": self.live_url}
 
     def stop_live(self) -> None:
         if self.live is not None:
