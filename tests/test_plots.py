@@ -80,3 +80,31 @@ def test_importing_plots_does_not_import_matplotlib():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          cwd=Path(__file__).resolve().parents[1])
     assert out.stdout.strip() == "False"
+
+
+def test_view_zooms_to_where_the_robots_went_and_reaches_near_walls():
+    from tools.plots import WALL_PAD_M, view_box
+    t, poses = small_run()                                  # within about 1.5 m of the origin
+    far = view_box(poses, arena=(-6.0, -6.0, 6.0, 6.0))
+    assert all(-4.0 < v < 4.0 for v in far)                 # a 12 m arena, robots in the middle: zoomed in
+    near = view_box(poses + np.array([4.0, 0.0, 0.0]), arena=(-6.0, -6.0, 6.0, 6.0))
+    assert near[2] == 6.0 + WALL_PAD_M                      # the right wall is near: it is in view
+    assert near[0] > -6.0                                   # the left one is not
+    assert view_box(poses, arena=(-1.0, -1.0, 1.0, 1.0)) == (-1.0 - WALL_PAD_M,) * 2 + (1.0 + WALL_PAD_M,) * 2
+
+
+def test_plots_log_no_library_warning(tmp_path, caplog):
+    """Fish runs printed matplotlib's "Ignoring fixed x limits to fulfill fixed data aspect with
+    adjustable data limits" (a logging warning, not a Python one): the lattice panel fixed both
+    limits of an equal-aspect axes that adjusts its data limits. The panels now adjust their box."""
+    import logging
+    import warnings
+    t = np.linspace(0.0, 3.0, 20)
+    x, y = np.meshgrid(np.arange(6) * 0.52, np.arange(20) * 0.6)      # a school taller than wide
+    poses = np.broadcast_to(np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=-1), (len(t), x.size, 3)).copy()
+    poses[..., 0] += t[:, None]
+    with warnings.catch_warnings(), caplog.at_level(logging.WARNING):
+        warnings.simplefilter("error")
+        plot_run(tmp_path / "a.png", t, poses, arena=(-6.0, -6.0, 20.0, 16.0), lattice_d_u=0.6,
+                 series={"lattice quality": np.linspace(0, 1, len(t))})
+    assert not [r for r in caplog.records if r.name.startswith("matplotlib")], caplog.text

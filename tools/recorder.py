@@ -16,6 +16,8 @@ The recording never touches the simulator's state or random draws: trajectories 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import Sequence
 
@@ -25,6 +27,7 @@ from .run_channels import RunChannels, SceneInfo, ns
 
 RECORD_LEVELS = ("off", "default", "full")
 MCAP_NAME = "run.mcap"
+_first = itemgetter(0)
 WATCHDOG_BIT = 0x01000000          # hostsim.motors.ERROR_WATCHDOG_TIMER_EXPIRED (not imported: tools read it)
 
 
@@ -40,8 +43,8 @@ class TickSample:
     rab_bearings_rad: np.ndarray | None  # (R,) full level only
     proximity_m: np.ndarray        # (N, beams)
     pose: np.ndarray | None        # (N, 3) localisation readings, None when not fitted
-    radio_counts: np.ndarray       # (N,) copies delivered to each robot
-    radio_srcs: np.ndarray         # (D,) their senders, receiver by receiver
+    radio_counts: list[int]        # (N,) copies delivered to each robot
+    radio_srcs: list[int]          # (D,) their senders, receiver by receiver
     setpoint_rad_s: np.ndarray     # (N, 2) left, right
     velocity_rad_s: np.ndarray     # (N, 2)
     axis_error: np.ndarray         # (N, 2) ODrive error bits
@@ -49,18 +52,16 @@ class TickSample:
 
 
 def sample(tick: int, sim, full: bool = False) -> TickSample:
-    """Copy what ``sim.last`` and the motors hold right now."""
+    """Copy what ``sim.last`` and the motors hold right now (the cheapest copies: this runs on
+    the host's hot path; conversions wait for the encoder)."""
     last = sim.last
     radio = last.radio
     mot = sim.motors
     return TickSample(
-        tick, sim.t_s, sim.poses.copy(), np.asarray(last.rab_counts, np.int32),
-        np.asarray(last.rab_ids, np.int32),
-        np.array(last.rab_ranges_m, np.float64) if full else None,
-        np.array(last.rab_bearings_rad, np.float64) if full else None,
-        np.array(last.proximity_m, np.float32), None if last.pose is None else last.pose.copy(),
-        np.fromiter((len(d) for d in radio), np.int32, len(radio)),
-        np.fromiter((src for d in radio for src, _ in d), np.int32),
+        tick, sim.t_s, sim.poses.copy(), last.rab_counts.copy(), last.rab_ids.copy(),
+        last.rab_ranges_m.copy() if full else None, last.rab_bearings_rad.copy() if full else None,
+        last.proximity_m.copy(), None if last.pose is None else last.pose.copy(),
+        list(map(len, radio)), list(map(_first, chain.from_iterable(radio))),
         mot.setpoint_rad_s.copy(), mot.velocity_rad_s.copy(), mot.axis_error.copy(), sim.telemetry.copy())
 
 

@@ -26,12 +26,16 @@ MARKER = "/*SHOAL_RUN_DATA*/"
 
 def unique_links(counts: np.ndarray, ids: np.ndarray) -> np.ndarray:
     """(L, 2) undirected pairs i < j that sensed each other in either direction, sorted."""
-    src = np.repeat(np.arange(len(counts)), counts)
+    n = len(counts)
+    src = np.repeat(np.arange(n), counts)
+    ids = np.asarray(ids, np.int64)
     a, b = np.minimum(src, ids), np.maximum(src, ids)
     keep = a != b
     if not keep.any():
         return np.zeros((0, 2), np.int64)
-    return np.unique(np.column_stack([a[keep], b[keep]]), axis=0)
+    m = max(n, int(b.max()) + 1)
+    key = np.unique(a[keep] * m + b[keep])           # one integer per pair: a fast 1-D unique
+    return np.column_stack([key // m, key % m])
 
 
 def _finite_or_none(x: float):

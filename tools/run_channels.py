@@ -328,12 +328,12 @@ class RunChannels:
         return self._lines(t_ns, "proximity", pts, range(len(pts)), (1.0, 0.3, 0.1, 0.9), 0.015)
 
     def _log_radio(self, t_ns: int, s, xy: np.ndarray, drops) -> None:
-        dst = np.repeat(np.arange(len(s.radio_counts)), s.radio_counts)
+        dst = np.repeat(np.arange(len(s.radio_counts)), np.asarray(s.radio_counts, np.int64))
         d_src = [d[0] for d in drops]
         d_dst = [d[1] for d in drops]
         self.json["/radio/copies"].log({
             "t_s": s.t_s, "delivered": int(len(dst)), "dropped": len(drops),
-            "delivered_src": s.radio_srcs.tolist(), "delivered_dst": dst.tolist(),
+            "delivered_src": list(s.radio_srcs), "delivered_dst": dst.tolist(),
             "dropped_src": d_src, "dropped_dst": d_dst, "dropped_cause": [d[2] for d in drops]}, log_time=t_ns)
         fm = self.fm
         p3 = [fm.Point3(x=x, y=y, z=0.05) for x, y in xy.tolist()]
