@@ -38,6 +38,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .scene_pb import line_list, scene_update
+
 TOPICS_DEFAULT = ("/scene", "/tf", "/sensing/rab", "/sensing/proximity", "/sensing/localisation",
                   "/radio", "/radio/copies", "/motors", "/motors/watchdog", "/faults", "/metrics",
                   "/telemetry")
@@ -129,11 +131,14 @@ class RunChannels:
         mk = lambda cls, topic: cls(topic, context=context)   # noqa: E731 - one line per channel below
         self.scene = mk(fc.SceneUpdateChannel, "/scene")
         self.tf = mk(fc.FrameTransformsChannel, "/tf")
-        self.rab = mk(fc.SceneUpdateChannel, "/sensing/rab")
+        # line lists, encoded by tools.scene_pb (bytes on a channel with SceneUpdate's schema)
+        lines = lambda topic: foxglove.Channel(topic, schema=fm.SceneUpdate.get_schema(),   # noqa: E731
+                                               message_encoding="protobuf", context=context)
+        self.rab = lines("/sensing/rab")
         self.rab_readings = mk(fc.PointCloudChannel, "/sensing/rab/readings") if full else None
-        self.prox = mk(fc.SceneUpdateChannel, "/sensing/proximity")
+        self.prox = lines("/sensing/proximity")
         self.loc = mk(fc.PosesInFrameChannel, "/sensing/localisation")
-        self.radio = mk(fc.SceneUpdateChannel, "/radio")
+        self.radio = lines("/radio")
         self.watchdog = mk(fc.LogChannel, "/motors/watchdog")
         self.faults = mk(fc.LogChannel, "/faults")
         self.json = {}
@@ -175,14 +180,12 @@ class RunChannels:
     def _color(self, rgb, a: float = 1.0):
         return self.fm.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=a)
 
-    def _lines(self, t_ns: int, entity: str, points: np.ndarray, indices, rgba, thickness: float = LINE_M):
-        """A SceneUpdate with one LineList entity in the world frame: points (P, 2), index pairs."""
-        fm = self.fm
-        p3 = [fm.Point3(x=x, y=y, z=0.02) for x, y in np.asarray(points, dtype=np.float64).tolist()]
-        line = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=thickness, points=p3,
-                                indices=list(indices), color=fm.Color(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3]))
-        return fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=self._ts(t_ns), frame_id="world", id=entity,
-                                                       lines=[line] if len(p3) else [])])
+    def _lines(self, t_ns: int, entity: str, points: np.ndarray, indices, rgba, thickness: float = LINE_M,
+               z: float = 0.02) -> bytes:
+        """A SceneUpdate (encoded) with one LineList entity in the world frame: points (P, 2),
+        index pairs (None: consecutive pairs); no line when there are no segments."""
+        has = len(points) and (indices is None or len(indices))
+        return scene_update(t_ns, "world", entity, [line_list(points, indices, rgba, thickness, z)] if has else [])
 
     # ------------------------------------------------------------------ the static scene
     def log_static(self, t_ns: int = 0, sink_id: int | None = None) -> None:
@@ -278,7 +281,7 @@ class RunChannels:
         n = len(xy)
         src = np.repeat(np.arange(n), s.rab_counts)
         pairs = np.column_stack([src, s.rab_ids]).ravel()
-        self.rab.log(self._lines(t_ns, "rab", xy, pairs.tolist(), (0.2, 0.55, 1.0, 0.5)), log_time=t_ns)
+        self.rab.log(self._lines(t_ns, "rab", xy, pairs, (0.2, 0.55, 1.0, 0.5)), log_time=t_ns)
         if self.rab_readings is not None:
             self.rab_readings.log(self._rab_cloud(t_ns, s, src), log_time=t_ns)
         self.prox.log(self._proximity(t_ns, s), log_time=t_ns)
@@ -325,7 +328,7 @@ class RunChannels:
         end = start + prox[rows, cols, None] * np.column_stack([c, si])
         pts = np.empty((2 * len(rows), 2))
         pts[0::2], pts[1::2] = start, end
-        return self._lines(t_ns, "proximity", pts, range(len(pts)), (1.0, 0.3, 0.1, 0.9), 0.015)
+        return self._lines(t_ns, "proximity", pts, None, (1.0, 0.3, 0.1, 0.9), 0.015)
 
     def _log_radio(self, t_ns: int, s, xy: np.ndarray, drops) -> None:
         dst = np.repeat(np.arange(len(s.radio_counts)), np.asarray(s.radio_counts, np.int64))
@@ -335,15 +338,11 @@ class RunChannels:
             "t_s": s.t_s, "delivered": int(len(dst)), "dropped": len(drops),
             "delivered_src": list(s.radio_srcs), "delivered_dst": dst.tolist(),
             "dropped_src": d_src, "dropped_dst": d_dst, "dropped_cause": [d[2] for d in drops]}, log_time=t_ns)
-        fm = self.fm
-        p3 = [fm.Point3(x=x, y=y, z=0.05) for x, y in xy.tolist()]
-        ok = np.column_stack([s.radio_srcs, dst]).ravel().tolist()
-        lost = [k for pair in zip(d_src, d_dst) for k in pair]
-        lines = [fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.008, points=p3, indices=idx,
-                                  color=fm.Color(r=rgb[0], g=rgb[1], b=rgb[2], a=0.6))
-                 for idx, rgb in ((ok, (0.1, 0.7, 0.2)), (lost, (0.9, 0.1, 0.1))) if idx]
-        self.radio.log(fm.SceneUpdate(entities=[fm.SceneEntity(timestamp=self._ts(t_ns), frame_id="world",
-                                                               id="radio", lines=lines)]), log_time=t_ns)
+        ok = np.column_stack([np.asarray(s.radio_srcs, np.int64), dst]).ravel()
+        lost = np.column_stack([np.asarray(d_src, np.int64), np.asarray(d_dst, np.int64)]).ravel()
+        lines = [line_list(xy, idx, (*rgb, 0.6), 0.008, 0.05)
+                 for idx, rgb in ((ok, (0.1, 0.7, 0.2)), (lost, (0.9, 0.1, 0.1))) if len(idx)]
+        self.radio.log(scene_update(t_ns, "world", "radio", lines), log_time=t_ns)
 
     # ------------------------------------------------------------------ events
     def log_watchdog(self, t_ns: int, robot: int, wheel: int) -> None:
