@@ -38,8 +38,12 @@ class Watch:
             from .live import LiveView
             from .results import formation_of
             form = formation_of(sc)
-            self.live = LiveView(self.info, live_port, name=f"shoal {sc.name}",
-                                 formation=(form[0], form[1]) if form is not None else None)
+            try:
+                self.live = LiveView(self.info, live_port, name=f"shoal {sc.name}",
+                                     formation=(form[0], form[1]) if form is not None else None)
+            except Exception as exc:  # noqa: BLE001 - foxglove's bind error: bad input, before anything started
+                raise ValueError(f"--live {live_port}: cannot serve on 127.0.0.1:{live_port} ({exc}); "
+                                 f"try another port or --live 0") from exc
             self.live_url = self.live.url
             log(f"live view: {self.live.url} (Foxglove: Open connection -> Foxglove WebSocket; loopback only)")
 
