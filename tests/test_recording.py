@@ -19,8 +19,10 @@ ROOT = Path(__file__).resolve().parents[1]
 mcap_reader = pytest.importorskip("mcap.reader", reason="the test extra 'mcap' is not installed")
 mcap_protobuf = pytest.importorskip("mcap_protobuf.decoder", reason="the test extra 'mcap-protobuf-support' is not installed")
 
-# A 3-robot polygon, 4 s: lossy radio (drops of every kind the channel logs) and a motor fault.
+# A 3-robot polygon, 4 s: lossy radio (drops of every kind the channel logs), a motor fault and a
+# localisation sensor (rf-polygon does not use it; its readings are recorded all the same).
 RUN_ARGS = ["polygon", "--robots", "3", "--duration", "4", "--seed", "3", "--loss", "0.3", "--quiet",
+            "--set", "sensors.pose.enabled=true", "--set", "sensors.pose.position_noise_m=0.01",
             "--set", "faults.events=[{kind='motor', at_s=1.0, until_s=2.5, mode='stuck', wheel='left', robots=[1]}]"]
 
 
@@ -80,6 +82,7 @@ def test_channels_and_schemas(runs):
         "/motors": ("json", "shoal.Motors", "jsonschema"),
         "/faults": ("protobuf", "foxglove.Log", "protobuf"),
         "/metrics": ("json", "shoal.Metrics", "jsonschema"),
+        "/sensing/localisation": ("protobuf", "foxglove.PosesInFrame", "protobuf"),
     }
     for c in summary.channels.values():
         assert summary.schemas[c.schema_id].data, c.topic         # self-describing: the schema is in the file
@@ -106,6 +109,18 @@ def test_one_pose_per_robot_per_snapshot_equal_to_trajectory(runs):
             assert (tr.translation.x, tr.translation.y) == (poses[k, i, 0], poses[k, i, 1])   # bit for bit
             heading = 2.0 * math.atan2(tr.rotation.z, tr.rotation.w)
             assert math.remainder(heading - poses[k, i, 2], 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_localisation_readings_are_the_noisy_poses(runs):
+    out, _ = runs["default"]
+    poses = np.load(out / "trajectory.npz")["poses"]
+    loc = decoded(out / "run.mcap", "/sensing/localisation")
+    assert len(loc) == len(poses) - 1                       # one a control tick
+    for k, (_, msg) in enumerate(loc):
+        got = np.array([(p.position.x, p.position.y) for p in msg.poses])
+        assert got.shape == (3, 2) and msg.frame_id == "world"
+        err = np.hypot(*(got - poses[k, :, :2]).T)
+        assert (err < 0.08).all() and (err > 0).any()       # 1 cm noise: near, not equal
 
 
 def test_counts_match_the_runs_counters(runs):
