@@ -239,9 +239,10 @@ def startup_section(say=print) -> dict:
 
 
 SECTIONS = ("lockstep", "realtime", "quality", "can", "startup", "recording")
+DEFAULT_SECTIONS = ("lockstep", "realtime", "can", "startup")     # quality and recording on request
 
 
-def main(sections=SECTIONS, as_json: bool = False, realtime_s: float = REALTIME_CASE[1],
+def main(sections=DEFAULT_SECTIONS, as_json: bool = False, realtime_s: float = REALTIME_CASE[1],
          realtime_robots: list[int] | None = None) -> int:
     say = (lambda s: print(s, file=sys.stderr, flush=True)) if as_json else (lambda s: print(s, flush=True))
     out: dict = {"machine": {"cpus": _cpus()}}

@@ -174,10 +174,10 @@ def main(argv: list[str] | None = None) -> int:
     view.add_argument("results", type=Path, help="a results folder (or its replay.html)")
     from . import sweep as sweep_mod
     sweep_mod.add_arguments(sub.add_parser("sweep", help="run a grid of parameters x seeds; CSV and plot"))
-    from .bench import REALTIME_CASE, SECTIONS
+    from .bench import DEFAULT_SECTIONS, REALTIME_CASE, SECTIONS
     bench = sub.add_parser("bench", help="what users run against the bare transport: lockstep, real time, CAN, start-up")
     bench.add_argument("sections", nargs="*", choices=[[], *SECTIONS], default=[], metavar="SECTION",
-                       help=f"which to run ({', '.join(SECTIONS)}; default all)")
+                       help=f"which to run ({', '.join(SECTIONS)}; default {', '.join(DEFAULT_SECTIONS)})")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
     bench.add_argument("--realtime-s", type=float, default=REALTIME_CASE[1], help="length of the real-time run")
     bench.add_argument("--realtime-robots", type=int, nargs="+", help="robot counts for the real-time run (default: the scenario's)")
@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:<{width}}  {sc.run.robots:>3} robots  {sc.app.name:<12}  {sc.description}")
             return EXIT_OK
         from .bench import main as bench_main
-        return bench_main(args.sections or SECTIONS, args.json, args.realtime_s, args.realtime_robots)
+        return bench_main(args.sections or DEFAULT_SECTIONS, args.json, args.realtime_s, args.realtime_robots)
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
 

@@ -494,7 +494,7 @@ def _child_setup() -> None:
 def run_command(scenario: str, spec: RunSpec, out: Path, *, robots: int | None,
                 duration: float | None, overrides: Sequence[str]) -> list[str]:
     cmd = [sys.executable, "-m", "tools.cli", "run", scenario, "--quiet", "--out", str(out),
-           "--seed", str(spec.seed)]
+           "--seed", str(spec.seed), "--no-record"]     # a sweep keeps metrics; watch a point with shoal run
     if robots is not None:
         cmd += ["--robots", str(robots)]
     if duration is not None:
