@@ -146,4 +146,4 @@ def test_robots_run_below_the_host():
     with tempfile.TemporaryDirectory() as d:
         run_scenario(load_scenario("polygon", [], {"run.robots": 2, "run.duration_s": 0.5}), Path(d), log=lambda s: None,
                      on_joined=lambda robots: seen.extend(os.getpriority(os.PRIO_PROCESS, r.proc.pid) for r in robots))
-    assert seen == [min(19, os.getpriority(os.PRIO_PROCESS, 0) + ROBOT_NICE)] * 2
+    assert seen == [ROBOT_NICE] * 2

@@ -157,14 +157,16 @@ def precompile_firmware() -> None:
                     pass
 
 
-ROBOT_NICE = 10     # robots run below the host: the simulator stands in for physics, which never
-                    # waits; on a loaded machine a robot overruns rather than the world lagging
+ROBOT_NICE = 19     # robots run at the lowest normal priority, below the host: the simulator stands
+                    # in for physics, which never waits. CFS weighs each task by its nice value, so
+                    # against a hundred busy robots only the lowest one leaves the host its share
+                    # (measured: at nice 10 a 120-robot real-time host lagged 0.37 s, see benchmarks)
 
 
 def _below_the_host(pid: int) -> None:
     """Lower a freshly spawned robot's scheduling priority (its threads, created later, inherit it)."""
     try:
-        os.setpriority(os.PRIO_PROCESS, pid, min(19, os.getpriority(os.PRIO_PROCESS, 0) + ROBOT_NICE))
+        os.setpriority(os.PRIO_PROCESS, pid, ROBOT_NICE)
     except OSError:
         pass
 
