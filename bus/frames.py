@@ -12,33 +12,42 @@ import struct
 from .messages import MAX_DLC, MalformedFrame, Message, encode
 
 _HDR = struct.Struct("<HB")
+_HDR_PACK, _HDR_UNPACK_FROM = _HDR.pack, _HDR.unpack_from
+assert _HDR.size == 3
 Frame = tuple[int, bytes]
 
 
 def pack(frames: list[Frame]) -> bytes:
-    out = bytearray()
+    parts = []
+    append = parts.append
+    hdr = _HDR_PACK
     for can_id, data in frames:
-        if not 0 <= can_id <= 0x7FF or len(data) > MAX_DLC:
-            raise ValueError(f"not a classic CAN frame: id 0x{can_id:X}, {len(data)} bytes")
-        out += _HDR.pack(can_id, len(data))
-        out += data
-    return bytes(out)
+        n = len(data)
+        if not 0 <= can_id <= 0x7FF or n > MAX_DLC:
+            raise ValueError(f"not a classic CAN frame: id 0x{can_id:X}, {n} bytes")
+        append(hdr(can_id, n))
+        append(data)
+    return b"".join(parts)
 
 
 def unpack(payload: bytes) -> list[Frame]:
     """Split a bundle into frames; raises MalformedFrame if it is truncated or corrupt."""
+    if type(payload) is not bytes:
+        payload = memoryview(payload).tobytes()     # slices of bytes are bytes: each frame's data
     frames: list[Frame] = []
-    view = memoryview(payload)
+    append = frames.append
+    hdr = _HDR_UNPACK_FROM
     pos, end = 0, len(payload)
     while pos < end:
-        if end - pos < _HDR.size:
+        if end - pos < 3:
             raise MalformedFrame(f"bundle truncated at byte {pos}")
-        can_id, dlc = _HDR.unpack_from(view, pos)
-        pos += _HDR.size
-        if dlc > MAX_DLC or can_id > 0x7FF or pos + dlc > end:
-            raise MalformedFrame(f"bad frame header at byte {pos - _HDR.size}: id 0x{can_id:X} dlc {dlc}")
-        frames.append((can_id, bytes(view[pos:pos + dlc])))
-        pos += dlc
+        can_id, dlc = hdr(payload, pos)
+        pos += 3
+        nxt = pos + dlc
+        if dlc > MAX_DLC or can_id > 0x7FF or nxt > end:
+            raise MalformedFrame(f"bad frame header at byte {pos - 3}: id 0x{can_id:X} dlc {dlc}")
+        append((can_id, payload[pos:nxt]))
+        pos = nxt
     return frames
 
 

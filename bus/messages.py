@@ -331,19 +331,22 @@ class Reassembler:
         self.incomplete = 0
 
     def feed(self, key: int, frag: int, data: bytes) -> bytes | None:
-        seq, index, count = radio_unfrag(frag)
+        count = (frag & 7) + 1                              # radio_unfrag, inlined
         if count == 1:
             return bytes(data)
-        cur = self._parts.get(key)
+        seq = frag >> 6
+        parts = self._parts
+        cur = parts.get(key)
         if cur is None or cur[0] != seq or cur[1] != count:
             if cur is not None:
                 self.incomplete += 1
             cur = (seq, count, [None] * count)
-            self._parts[key] = cur
-        cur[2][index] = bytes(data)
-        if all(p is not None for p in cur[2]):
-            del self._parts[key]
-            return b"".join(cur[2])
+            parts[key] = cur
+        got = cur[2]
+        got[(frag >> 3) & 7] = bytes(data)
+        if None not in got:                                 # every fragment is in (bytes never == None)
+            del parts[key]
+            return b"".join(got)
         return None
 
 

@@ -9,6 +9,7 @@ Standard library only; buffers are preallocated where the size is known.
 from __future__ import annotations
 
 import math
+import struct
 
 from bus import messages as m
 from bus.frames import BundleWriter
@@ -17,6 +18,25 @@ from .app import Neighbour
 
 TWO_PI = 2.0 * math.pi
 REARM_INTERVAL_S = 0.5   # how often the motor driver retries arming an axis that is not in closed loop
+
+# The drivers' fast paths (``ingest_data``): a frame's data straight from the bundle, unpacked with
+# the catalogue's own layouts, without building a message object; a length the catalogue's
+# ``decode`` rejects raises MalformedFrame (the runtime counts and drops it), as decode would.
+_Malformed = m.MalformedFrame
+_CLOCK_UNPACK = m.ClockTick.FMT.unpack
+_RAB_UNPACK = m.RabReading.FMT.unpack
+_PROX_UNPACK = m.Proximity.FMT.unpack
+_GOAL_UNPACK = m.GoalReading.FMT.unpack
+_POSE_XY_UNPACK = m.PoseXY.FMT.unpack
+_POSE_THETA_UNPACK = m.PoseTheta.FMT.unpack
+_ENC_UNPACK = m.EncoderCount.FMT.unpack
+_HB_UNPACK = m.Heartbeat.FMT.unpack
+_VEL_PACK = m.SetInputVel.FMT.pack
+_RADIO_TX_ID, _TX_CHUNK = m.RadioTx.CAN_ID, m.RADIO_TX_CHUNK
+assert m.MAX_RADIO_PAYLOAD <= _TX_CHUNK * m.RADIO_MAX_FRAGMENTS
+_RANGE_SCALE, _BEARING_SCALE, _ANONYMOUS_ID = m.RANGE_SCALE, m.BEARING_SCALE, m.ANONYMOUS_ID
+assert m.RabReading.FMT.size == m.ClockTick.FMT.size == m.Proximity.FMT.size == m.GoalReading.FMT.size == 8
+assert m.PoseXY.FMT.size == m.PoseTheta.FMT.size == m.EncoderCount.FMT.size == 8 and m.Heartbeat.FMT.size == 7
 
 
 class ClockDriver:
@@ -29,16 +49,24 @@ class ClockDriver:
     def ingest(self, msg: m.ClockTick) -> None:
         self.tick, self.t_s, self.fresh = msg.tick, msg.t_ms / 1000.0, True
 
+    def ingest_data(self, data: bytes) -> None:
+        """A CLOCK_TICK frame's data (the fast path of ``ingest``)."""
+        if len(data) != 8:
+            raise _Malformed(f"ClockTick: {len(data)} bytes, expected 8")
+        tick, t_ms = _CLOCK_UNPACK(data)
+        self.tick, self.t_s, self.fresh = tick, t_ms / 1000.0, True
+
 
 class WheelDriver:
     """One ODrive CANSimple axis in velocity control: arms it, sends set-points, reads the encoder.
     Encoder frames are latched as they arrive and sampled once per control step (``sample``), so
     the velocity estimate uses the step's own clock whatever order the frames came in."""
     __slots__ = ("node", "cpr", "count", "_prev_count", "_prev_t", "pos_rad", "vel_rad_s", "axis_state",
-                 "axis_error", "last_arm_s", "rearms", "_have_count")
+                 "axis_error", "last_arm_s", "rearms", "_have_count", "_vel_id")
 
     def __init__(self, node: int, cpr: int) -> None:
         self.node, self.cpr = node, cpr
+        self._vel_id = m.odrive_id(node, m.SetInputVel.CMD)
         self.count = self._prev_count = 0
         self._prev_t, self._have_count = 0.0, False
         self.pos_rad = self.vel_rad_s = 0.0
@@ -53,6 +81,30 @@ class WheelDriver:
                 self._prev_count, self._have_count = msg.shadow_count, True
         elif isinstance(msg, m.Heartbeat):
             self.axis_state, self.axis_error = msg.axis_state, msg.axis_error
+
+    def ingest_encoder_count(self, data: bytes) -> None:
+        """A Get_Encoder_Count frame's data (the fast path of ``ingest``)."""
+        if len(data) != 8:
+            raise _Malformed(f"EncoderCount: {len(data)} bytes, expected 8")
+        count = _ENC_UNPACK(data)[0]
+        self.count = count
+        if not self._have_count:
+            self._prev_count, self._have_count = count, True
+
+    def ingest_heartbeat(self, data: bytes) -> None:
+        """A Heartbeat frame's data (the fast path of ``ingest``)."""
+        if len(data) != 7:
+            raise _Malformed(f"Heartbeat: {len(data)} bytes, expected 7")
+        error, state = _HB_UNPACK(data)[:2]
+        self.axis_state, self.axis_error = state, error
+
+    @staticmethod
+    def check_length(size: int):
+        """A motor message the driver ignores: only its length is checked, as decode does."""
+        def ingest(data: bytes) -> None:
+            if len(data) != size:
+                raise _Malformed(f"motor frame: {len(data)} bytes, expected {size}")
+        return ingest
 
     def sample(self, t_s: float) -> None:
         """Wheel angle and speed from the latest count, at the control step's time."""
@@ -70,7 +122,7 @@ class WheelDriver:
             if self.last_arm_s > -math.inf:
                 self.rearms += 1
             self.last_arm_s = t_s
-        out.add(m.SetInputVel(vel_rad_s / TWO_PI, 0.0), self.node)
+        out.frames.append((self._vel_id, _VEL_PACK(vel_rad_s / TWO_PI, 0.0)))   # = out.add(SetInputVel(...))
 
 
 class RabDriver:
@@ -104,6 +156,30 @@ class RabDriver:
         n.bearing_rad = bearing / m.BEARING_SCALE
         self.neighbours.append(n)
 
+    def ingest_data(self, data: bytes) -> None:
+        """A RAB_READING frame's data: ``ingest_fields`` of its fields, inlined (the bulk of a big
+        swarm's traffic: one frame per neighbour)."""
+        if len(data) != 8:
+            raise _Malformed(f"RabReading: {len(data)} bytes, expected 8")
+        robot_id, range_mm, bearing, index, count = _RAB_UNPACK(data)
+        nbs = self.neighbours
+        if index == 0:                          # a new reading set replaces the last one
+            if len(nbs) != self._expect:
+                self.incomplete += 1
+            self.neighbours = nbs = []
+            self._expect = count
+        if count == 0:
+            return
+        k = len(nbs)
+        pool = self._pool
+        if k >= len(pool):
+            pool.append(Neighbour(0, 0.0, 0.0))
+        n = pool[k]
+        n.id = -1 if robot_id == _ANONYMOUS_ID else robot_id
+        n.range_m = range_mm / _RANGE_SCALE
+        n.bearing_rad = bearing / _BEARING_SCALE
+        nbs.append(n)
+
 
 class ProximityDriver:
     """Proximity ring: K beams, four a frame, millimetres from the body rim."""
@@ -118,6 +194,23 @@ class ProximityDriver:
         r = self.ranges_m
         for k, mm in enumerate((msg.b0_mm, msg.b1_mm, msg.b2_mm, msg.b3_mm)):
             if base + k < len(r):
+                r[base + k] = mm / 1000.0
+
+    def ingest_data(self, frame_index: int, data: bytes) -> None:
+        """A PROXIMITY frame's data (the fast path of ``ingest``)."""
+        if len(data) != 8:
+            raise _Malformed(f"Proximity: {len(data)} bytes, expected 8")
+        base = frame_index * m.PROXIMITY_BEAMS_PER_FRAME
+        r = self.ranges_m
+        n = len(r) - base
+        if n >= 4:
+            b0, b1, b2, b3 = _PROX_UNPACK(data)
+            r[base] = b0 / 1000.0
+            r[base + 1] = b1 / 1000.0
+            r[base + 2] = b2 / 1000.0
+            r[base + 3] = b3 / 1000.0
+        elif n > 0:
+            for k, mm in enumerate(_PROX_UNPACK(data)[:n]):
                 r[base + k] = mm / 1000.0
 
 
@@ -137,6 +230,18 @@ class GoalDriver:
         if msg.index + 1 >= msg.count:
             self.goals = self._next
 
+    def ingest_data(self, data: bytes) -> None:
+        """A GOAL_READING frame's data (the fast path of ``ingest``)."""
+        if len(data) != 8:
+            raise _Malformed(f"GoalReading: {len(data)} bytes, expected 8")
+        range_mm, bearing, index, count, _beacon = _GOAL_UNPACK(data)
+        if index == 0:
+            self._next = []
+        if count:
+            self._next.append((range_mm / _RANGE_SCALE, bearing / _BEARING_SCALE))
+        if index + 1 >= count:
+            self.goals = self._next
+
 
 class PoseDriver:
     """Localisation sensor: a reading is POSE_XY then POSE_THETA with the same sequence."""
@@ -151,6 +256,20 @@ class PoseDriver:
             self._xy = (msg.x_m, msg.y_m)
         elif self._xy is not None:
             self.pose = (self._xy[0], self._xy[1], msg.theta_rad)
+            self._xy = None
+
+    def ingest_xy(self, data: bytes) -> None:
+        """A POSE_XY frame's data (the fast path of ``ingest``)."""
+        if len(data) != 8:
+            raise _Malformed(f"PoseXY: {len(data)} bytes, expected 8")
+        self._xy = _POSE_XY_UNPACK(data)
+
+    def ingest_theta(self, data: bytes) -> None:
+        """A POSE_THETA frame's data (the fast path of ``ingest``)."""
+        if len(data) != 8:
+            raise _Malformed(f"PoseTheta: {len(data)} bytes, expected 8")
+        if self._xy is not None:
+            self.pose = (self._xy[0], self._xy[1], _POSE_THETA_UNPACK(data)[0])
             self._xy = None
 
 
@@ -171,6 +290,16 @@ class RadioDriver:
             self.inbox.append((msg.src, payload))
             self.received += 1
 
+    def ingest_data(self, data: bytes) -> None:
+        """A RADIO_RX frame's data (the fast path of ``ingest``): u16 source, fragment byte, payload."""
+        if len(data) < 3:
+            raise _Malformed(f"RadioRx: {len(data)} bytes, expected at least 3")
+        src = data[0] | data[1] << 8
+        payload = self._rx.feed(src, data[2], data[3:])
+        if payload is not None:
+            self.inbox.append((src, payload))
+            self.received += 1
+
     def take(self) -> list[tuple[int, bytes]]:
         inbox, self.inbox = self.inbox, []
         return inbox
@@ -181,7 +310,17 @@ class RadioDriver:
         if len(payload) > m.MAX_RADIO_PAYLOAD:
             self.oversize += 1                 # the app asked too much: nothing is sent
             return
-        for frag, part in m.fragments(payload, m.RADIO_TX_CHUNK, self._seq):
-            out.add(m.RadioTx(part, frag))
+        # = out.add(RadioTx(part, frag)) for each of m.fragments(payload, RADIO_TX_CHUNK, seq)
+        seq_bits = (self._seq & 3) << 6
+        n = len(payload)
+        if n <= _TX_CHUNK:                     # one fragment (an empty payload too)
+            out.frames.append((_RADIO_TX_ID, bytes((seq_bits,)) + bytes(payload)))
+        else:
+            count = -(-n // _TX_CHUNK)
+            last = count - 1
+            append = out.frames.append
+            for k in range(count):
+                part = payload[k * _TX_CHUNK:(k + 1) * _TX_CHUNK]
+                append((_RADIO_TX_ID, bytes((seq_bits | k << 3 | last,)) + bytes(part)))
         self._seq = (self._seq + 1) & 3
         self.sent += 1

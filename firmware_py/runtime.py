@@ -16,6 +16,7 @@ subscriber would hang the interpreter at exit). Standard library only.
 """
 from __future__ import annotations
 
+import functools
 import math
 import threading
 import time
@@ -27,7 +28,9 @@ from bus.robot_link import RobotLink
 from .app import App, Command, Geometry, Observation
 from .drivers import ClockDriver, GoalDriver, PoseDriver, ProximityDriver, RabDriver, RadioDriver, WheelDriver
 
-_RAB_ID, _RAB_SIZE, _RAB_UNPACK = m.RabReading.CAN_ID, m.RabReading.FMT.size, m.RabReading.FMT.unpack
+_MALFORMED = m.MalformedFrame
+_TICK_DONE_ID, _TICK_DONE_PACK = m.TickDone.CAN_ID, m.TickDone.FMT.pack
+_TELEMETRY_ID, _TELEMETRY_PACK = m.Telemetry.CAN_ID, m.Telemetry.FMT.pack
 HOST_JOIN_TIMEOUT_S = 30.0
 
 
@@ -42,6 +45,11 @@ def twist_to_wheels(v_mps: float, omega_rad_s: float, g: Geometry) -> tuple[floa
         scale = g.max_wheel_speed_rad_s / peak
         left, right = left * scale, right * scale
     return left, right
+
+
+def _check_clear_errors(data: bytes) -> None:
+    if len(data) > 1:           # ODrive's Clear_Errors: 0 or 1 data byte (messages.ClearErrors.decode)
+        raise m.MalformedFrame(f"ClearErrors: {len(data)} bytes, expected 0 or 1")
 
 
 class Runtime:
@@ -61,6 +69,7 @@ class Runtime:
         self.pose = PoseDriver()
         self.goal = GoalDriver()
         self.out = BundleWriter()
+        self._handlers = self._frame_handlers()
         self.obs = Observation(dt_s=self.period_s, proximity_m=self.prox.ranges_m,
                                proximity_max_m=proximity_max_m)
         self.stop_reason = ""
@@ -87,34 +96,47 @@ class Runtime:
             return
         self.ingest_frames(frames)
 
+    def _frame_handlers(self) -> dict:
+        """CAN id -> the driver's handler of that frame's data: what ``messages.decode`` then the
+        driver's ``ingest`` do, without the message object. A handler raises MalformedFrame where
+        decode would (a wrong length); an id missing here is counted as malformed, as the decoding
+        path counts an unknown id and a valid frame that is not meant for the firmware (TICK_DONE,
+        RUN_CONTROL, FW_HELLO, TELEMETRY, RADIO_TX)."""
+        h = {m.ClockTick.CAN_ID: self.clock.ingest_data,
+             m.RabReading.CAN_ID: self.rab.ingest_data,
+             m.RadioRx.CAN_ID: self.radio.ingest_data,
+             m.PoseXY.CAN_ID: self.pose.ingest_xy,
+             m.PoseTheta.CAN_ID: self.pose.ingest_theta,
+             m.GoalReading.CAN_ID: self.goal.ingest_data}
+        prox = self.prox.ingest_data
+        for k in range(m.PROXIMITY_MAX_FRAMES):
+            h[m.PROXIMITY_BASE_ID + k] = functools.partial(prox, k)
+        for node in m.WHEEL_NODES:
+            wheel = self.wheels[node - m.ODRIVE_NODE_LEFT]
+            for cmd, cls in m.MOTOR_MESSAGES.items():
+                if cls is m.EncoderCount:
+                    fn = wheel.ingest_encoder_count
+                elif cls is m.Heartbeat:
+                    fn = wheel.ingest_heartbeat
+                elif cls is m.ClearErrors:
+                    fn = _check_clear_errors
+                else:                            # decoded, then ignored by the driver
+                    fn = wheel.check_length(cls.FMT.size)
+                h[m.odrive_id(node, cmd)] = fn
+        return h
+
     def ingest_frames(self, frames: list[Frame]) -> None:
         """Hand each frame to its driver, in arrival order; malformed ones are counted and dropped."""
-        rab = self.rab
+        get = self._handlers.get
         for can_id, data in frames:
-            if can_id == _RAB_ID and len(data) == _RAB_SIZE:     # the bulk of a big swarm's traffic
-                rab.ingest_fields(*_RAB_UNPACK(data))
+            handler = get(can_id)
+            if handler is None:
+                self.malformed += 1     # an unknown id, or a valid frame that is not meant for the firmware
                 continue
             try:
-                node, msg = m.decode(can_id, data)
-            except m.MalformedFrame:
+                handler(data)
+            except _MALFORMED:
                 self.malformed += 1
-                continue
-            if isinstance(msg, m.ClockTick):
-                self.clock.ingest(msg)
-            elif isinstance(msg, m.RabReading):
-                self.rab.ingest(msg)
-            elif isinstance(msg, m.Proximity):
-                self.prox.ingest(node, msg)
-            elif isinstance(msg, m.RadioRx):
-                self.radio.ingest(msg)
-            elif isinstance(msg, (m.PoseXY, m.PoseTheta)):
-                self.pose.ingest(msg)
-            elif isinstance(msg, m.GoalReading):
-                self.goal.ingest(msg)
-            elif node in m.WHEEL_NODES:
-                self.wheels[node - m.ODRIVE_NODE_LEFT].ingest(msg)
-            else:
-                self.malformed += 1     # a frame that is valid but not meant for the firmware
 
     # ------------------------------------------------------------------ one control step
     def step(self, tick: int, t_s: float) -> list[Frame]:
@@ -152,9 +174,10 @@ class Runtime:
                 values = self.app.telemetry()
             except Exception:  # noqa: BLE001 - telemetry must never stop the robot
                 values = ()
-            for k, v in enumerate(values[:self._n_telemetry]):
-                out.add(m.Telemetry(k, self._n_telemetry, 0, float(v)))
-        out.add(m.TickDone(tick & 0xFFFFFFFF, min(self.overruns, 0xFFFF), 0))
+            n = self._n_telemetry
+            for k, v in enumerate(values[:n]):
+                out.frames.append((_TELEMETRY_ID, _TELEMETRY_PACK(k, n, 0, float(v))))   # = out.add(Telemetry(...))
+        out.frames.append((_TICK_DONE_ID, _TICK_DONE_PACK(tick & 0xFFFFFFFF, min(self.overruns, 0xFFFF), 0)))
         self.ticks += 1
         frames = list(out.frames)
         out.frames.clear()
