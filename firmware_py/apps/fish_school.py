@@ -107,12 +107,20 @@ beams / 0.5 m only sees a passage at the wall); goal beacons as above.
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 
 from ..app import App, Command, Observation, register, reverse_gear, wrap_angle
 from ..params import robot_defaults
 
+_PI = math.pi
 _TWO_PI = 2.0 * math.pi
+_FOUR_PI = 4.0 * math.pi
+_INF = math.inf
 _SQRT3 = math.sqrt(3.0)
+_GOV_MARGIN = 1.0 + 1e-9     # _govern's early exit: a bound this far above the budget cannot lower it
+_PRUNE_M = 1e-6              # _beams' early exit: a robot this much beyond reach is not near the hit
+_CELL_MARGIN = 1.001         # _outside_group's grid cell: this times the group range
+_GRID_MAX_CELLS_PER_PT = 16  # _outside_group's grid, at most this many cells per reading (else a plain scan)
 _TINY = 1e-9
 _SLIDE_PASSES = 3
 
@@ -148,8 +156,10 @@ def local_interaction(p_i: tuple[float, float], p_s1: tuple[float, float],
 
 
 class _Pt:
-    """A point in the robot's frame: range r, bearing a, Cartesian x, y (virtual: not a robot)."""
-    __slots__ = ("r", "a", "x", "y", "virtual")
+    """A point in the robot's frame: range r, bearing a, Cartesian x, y (virtual: not a robot).
+    ``s``, ``c``, ``reached`` are _outside_group's scratch. The readings' points are a pool the app
+    refills each step (FishSchool._neighbours); none is kept past a step."""
+    __slots__ = ("r", "a", "x", "y", "virtual", "s", "c", "reached")
 
     def __init__(self, r: float, a: float, virtual: bool = False) -> None:
         self.r = r
@@ -164,13 +174,20 @@ def _dist(p: _Pt, q: _Pt) -> float:
 
 
 def _second(s1: _Pt, pts: list[_Pt]) -> _Pt | None:
-    """s2 = argmin_j |p_s1 - p_j| + |p_j - p_i| over pts other than s1 (first in pts on a tie)."""
+    """s2 = argmin_j |p_s1 - p_j| + |p_j - p_i| over pts other than s1 (first in pts on a tie).
+    pts are sorted by range: once p_j's range alone reaches the best cost, no later p_j (its cost
+    is at least its range) can beat it, and the scan stops."""
     best = None
-    best_c = math.inf
+    best_c = _INF
+    hypot = math.hypot
+    x1, y1 = s1.x, s1.y
     for p in pts:
+        r = p.r
+        if r >= best_c:
+            break
         if p is s1:
             continue
-        c = _dist(s1, p) + p.r
+        c = hypot(x1 - p.x, y1 - p.y) + r            # _dist(s1, p) + p.r
         if c < best_c:
             best, best_c = p, c
     return best
@@ -342,6 +359,8 @@ class FishSchool(App):
         self._kick_omega = 0.0
         self.kicks = 0                    # number of kicks so far (telemetry)
 
+        self._pool: list[_Pt] = [_Pt(0.0, 0.0) for _ in range(64)]    # the readings' points, refilled each step
+        self._trig: dict[int, list[tuple[float, float, float]]] = {}   # beams K -> (alpha, cos, sin) per beam
         self._dir = 1                     # +1 forward, -1 reverse (hysteresis state)
         self._wander_until = -math.inf    # obs.t_s at which a new wander arc is drawn
         self._wander_omega = 0.0
@@ -355,18 +374,33 @@ class FishSchool(App):
         self.passage: float | None = None
 
     # ------------------------------------------------------------------------------ sensing
-    @staticmethod
-    def _neighbours(obs: Observation) -> list[_Pt]:
+    def _neighbours(self, obs: Observation) -> list[_Pt]:
         """Valid readings as points, sorted by (range, bearing): every later choice and every
         sum runs in this order, so the result does not depend on the order the sensor lists
-        its readings in."""
-        pts = []
+        its readings in. The points are the pool's, refilled."""
+        raw = []
+        append = raw.append
+        fmod = math.fmod
         for nb in obs.neighbours:
             r, a = nb.range_m, nb.bearing_rad
-            if r > 0.0 and math.isfinite(r) and math.isfinite(a):
-                pts.append((r, wrap_angle(a)))
-        pts.sort()
-        return [_Pt(r, a) for r, a in pts]
+            if 0.0 < r < _INF and -_INF < a < _INF:       # r > 0 and both finite
+                a = fmod(a + _PI, _TWO_PI)                # wrap_angle(a), inlined
+                if a <= 0.0:
+                    a += _TWO_PI
+                append((r, a - _PI))
+        raw.sort()
+        n = len(raw)
+        pool = self._pool
+        while len(pool) < n:
+            pool.append(_Pt(0.0, 0.0))
+        pts = pool[:n]
+        cos, sin = math.cos, math.sin
+        for p, (r, a) in zip(pts, raw):                   # as _Pt(r, a)
+            p.r = r
+            p.a = a
+            p.x = r * cos(a)
+            p.y = r * sin(a)
+        return pts
 
     @staticmethod
     def _goal(obs: Observation) -> tuple[float, float] | None:
@@ -400,30 +434,62 @@ class FishSchool(App):
         gy = goal[0] * math.sin(goal[1]) - sy * k
         return math.hypot(gx, gy), math.atan2(gy, gx)
 
+    def _beam_trig(self, k: int) -> list[tuple[float, float, float]]:
+        """(alpha, cos alpha, sin alpha) of each of K beams, alpha = 2 pi b / K (kept per K)."""
+        trig = self._trig.get(k)
+        if trig is None:
+            trig = self._trig[k] = [(a, math.cos(a), math.sin(a)) for a in (_TWO_PI * b / k for b in range(k))]
+        return trig
+
     def _beams(self, obs: Observation, pts: list[_Pt]) -> list:
-        """Per beam: (alpha, rho, hx, hy) for an obstacle hit (rad, m from the rim, hit point in
-        m), None for an open beam (no hit, or a hit on a visible robot's body)."""
+        """Per beam: (alpha, rho, hx, hy, cos alpha, sin alpha) for an obstacle hit (rad, m from
+        the rim, hit point in m), None for an open beam (no hit, or a hit on a visible robot's
+        body). pts are sorted by range: only robots whose range is within the reach of the hit's
+        (plus a margin far above rounding) can be near it, a window found by bisection."""
         prox = obs.proximity_m
         k = len(prox)
         pmax = obs.proximity_max_m
         body = self._body
-        reach2 = (body + self._tol) ** 2
+        reach = abs(body + self._tol)
+        reach2 = reach ** 2                            # = (body + tol) ** 2
+        trig = self._beam_trig(k)
         out: list = []
+        append = out.append
+        isfinite = math.isfinite
+        rs = None
+        n = len(pts)
         for b in range(k):
             rho = prox[b]
-            if not (rho < pmax) or not math.isfinite(rho):     # no hit (or NaN)
-                out.append(None)
+            if not (rho < pmax) or not isfinite(rho):     # no hit (or NaN)
+                append(None)
                 continue
             rho = max(rho, 0.0)
-            alpha = _TWO_PI * b / k
-            hx = (body + rho) * math.cos(alpha)
-            hy = (body + rho) * math.sin(alpha)
+            alpha, ca, sa = trig[b]
+            rh = body + rho
+            hx = rh * ca
+            hy = rh * sa
             robot = False
-            for p in pts:
-                if (hx - p.x) ** 2 + (hy - p.y) ** 2 < reach2:
-                    robot = True
-                    break
-            out.append(None if robot else (alpha, rho, hx, hy))
+            if n:
+                if rs is None:
+                    rs = [p.r for p in pts]
+                # any robot within reach makes the beam open: first those at least as far as the
+                # hit (where the body it hit has its centre), then the nearer ones
+                mid = bisect_left(rs, rh)
+                hi = rh + reach + _PRUNE_M
+                for j in range(mid, n):
+                    p = pts[j]
+                    if p.r > hi:
+                        break
+                    if (hx - p.x) ** 2 + (hy - p.y) ** 2 < reach2:
+                        robot = True
+                        break
+                if not robot:
+                    for j in range(bisect_left(rs, rh - reach - _PRUNE_M, 0, mid), mid):
+                        p = pts[j]
+                        if (hx - p.x) ** 2 + (hy - p.y) ** 2 < reach2:
+                            robot = True
+                            break
+            append(None if robot else (alpha, rho, hx, hy, ca, sa))
         return out
 
     # ---------------------------------------------------------------------------- selection
@@ -432,6 +498,18 @@ class FishSchool(App):
 
     def _in_sector(self, pts: list[_Pt], direction: float, half: float) -> list[_Pt]:
         return [p for p in pts if abs(wrap_angle(p.a - direction)) <= half]
+
+    @staticmethod
+    def _first_in_sector(pts: list[_Pt], direction: float, half: float) -> _Pt | None:
+        """_in_sector(...)[0], or None when it is empty."""
+        fmod = math.fmod
+        for p in pts:
+            a = fmod(p.a - direction + _PI, _TWO_PI)       # abs(wrap_angle(p.a - direction)) <= half
+            if a <= 0.0:
+                a += _TWO_PI
+            if abs(a - _PI) <= half:
+                return p
+        return None
 
     def _constraint(self, beams, ref: float) -> bool:
         for hit in beams:
@@ -484,48 +562,124 @@ class FishSchool(App):
         """Seed 4.4 sweep (sense -1 clockwise, +1 counter-clockwise): total turn and last hit."""
         cur = ref
         total = 0.0
-        used = {id(ref)}
+        avail = [q for q in du if q is not ref]           # not yet used, in du's order
+        sweep = self._sweep
+        fmod = math.fmod
         while total < _TWO_PI:
             nxt = None
             nxt_d = 0.0
-            for q in du:
-                if id(q) in used:
-                    continue
-                d = math.fmod(sense * (q.a - cur.a) + 4.0 * math.pi, _TWO_PI)
-                if 0.0 < d <= self._sweep and d > nxt_d:
-                    nxt, nxt_d = q, d
+            at = -1
+            ca = cur.a
+            for i, q in enumerate(avail):
+                d = fmod(sense * (q.a - ca) + _FOUR_PI, _TWO_PI)
+                if 0.0 < d <= sweep and d > nxt_d:
+                    nxt, nxt_d, at = q, d, i
             if nxt is None:
                 break
-            used.add(id(nxt))
+            del avail[at]
             total += nxt_d
             cur = nxt
         return total, cur
 
-    def _own_group(self, pts: list[_Pt]) -> set[int]:
-        """ids of the visible robots connected to this robot by links shorter than the group
-        range, computed from this robot's own readings (its local view of its group)."""
-        gr2 = self._g_range * self._g_range
-        group = [p for p in pts if p.r < self._g_range]
-        seen = {id(p) for p in group}
+    def _outside_group(self, pts: list[_Pt], g: float | None) -> tuple[list[_Pt], list[_Pt]]:
+        """(D_u, the candidates of UA before the cone test): D_u = the robots closer than the
+        group range; the candidates = the visible robots not connected to this robot by links
+        shorter than the group range (its own group, computed from its own readings: its local
+        view of its group), within unify_sector_half_rad of G when there is a G, in pts order.
+
+        A breadth-first search from D_u over the robots not reached yet, the link test
+        (x_p - x_q)^2 + (y_p - y_q)^2 < range^2 made only between robots in neighbouring cells of
+        a grid a little coarser than the range (robots two cells apart are farther than the
+        range: the test would fail); it stops early once no robot of the sector is left unreached
+        (the others cannot be candidates). The group, a connected component, does not depend on
+        the order of the search. ``q.s``: in the sector and not reached yet."""
+        gr = self._g_range
+        group = []
+        rest = []
+        for p in pts:
+            if p.r < gr:
+                group.append(p)
+            else:
+                rest.append(p)
+        n_du = len(group)
+        if g is None:
+            for q in rest:
+                q.s = True
+            need = len(rest)
+        else:
+            half = self._u_sector
+            fmod = math.fmod
+            need = 0
+            for q in rest:
+                a = fmod(q.a - g + _PI, _TWO_PI)            # abs(wrap_angle(q.a - g)) <= half
+                if a <= 0.0:
+                    a += _TWO_PI
+                q.s = inside = abs(a - _PI) <= half
+                need += inside
+        if need and n_du:                                   # n_du > 0: the range is > 0
+            gr2 = gr * gr
+            inv = 1.0 / (gr * _CELL_MARGIN)                 # cells per metre
+            floor = math.floor
+            r_max = pts[-1].r                               # sorted: |x|, |y| <= r <= r_max
+            lo = floor(-r_max * inv) - 1                    # a margin of one empty cell all round
+            rows = floor(r_max * inv) - lo + 2
+            if rows * rows > _GRID_MAX_CELLS_PER_PT * len(pts) + 64:
+                return self._outside_group_scan(group, n_du, rest, need, gr2)
+            grid: list = [None] * (rows * rows)
+            for p in group:
+                p.c = (floor(p.x * inv) - lo) * rows + (floor(p.y * inv) - lo)
+            for q in rest:
+                q.c = c = (floor(q.x * inv) - lo) * rows + (floor(q.y * inv) - lo)
+                q.reached = False
+                cell = grid[c]
+                if cell is None:
+                    grid[c] = [q]
+                else:
+                    cell.append(q)
+            r1, r0, r_1 = rows + 1, rows, rows - 1
+            k = 0
+            while need and k < len(group):
+                p = group[k]
+                k += 1
+                px, py = p.x, p.y
+                b = p.c
+                for cell in (grid[b - r1], grid[b - r0], grid[b - r_1], grid[b - 1], grid[b],
+                             grid[b + 1], grid[b + r_1], grid[b + r0], grid[b + r1]):
+                    if cell is not None:
+                        for q in cell:
+                            if not q.reached and (px - q.x) ** 2 + (py - q.y) ** 2 < gr2:
+                                q.reached = True
+                                group.append(q)
+                                need -= q.s
+                                q.s = False
+        return group[:n_du], ([q for q in rest if q.s] if need else [])
+
+    @staticmethod
+    def _outside_group_scan(group: list[_Pt], n_du: int, rest: list[_Pt], need: int,
+                            gr2: float) -> tuple[list[_Pt], list[_Pt]]:
+        """_outside_group's search without the grid (readings spread too far for one): each
+        reached robot tests every robot not reached yet."""
         k = 0
-        while k < len(group):
+        while need and k < len(group):
             p = group[k]
             k += 1
-            for q in pts:
-                if id(q) not in seen and (p.x - q.x) ** 2 + (p.y - q.y) ** 2 < gr2:
-                    seen.add(id(q))
+            px, py = p.x, p.y
+            keep = []
+            for q in rest:
+                if (px - q.x) ** 2 + (py - q.y) ** 2 < gr2:
                     group.append(q)
-        return seen
+                    need -= q.s
+                    q.s = False
+                else:
+                    keep.append(q)
+            rest = keep
+        return group[:n_du], ([q for q in rest if q.s] if need else [])
 
     def _unification(self, pts: list[_Pt], g: float | None) -> tuple[_Pt, _Pt | None] | None:
         """(s1, s2) of the unification rule, or None when UA is empty."""
-        mine = self._own_group(pts)
-        others = [p for p in pts if id(p) not in mine]
-        if g is not None:
-            others = self._in_sector(others, g, self._u_sector)
+        du, others = self._outside_group(pts, g)
         if not others:
             return None
-        du = [p for p in pts if p.r < self._g_range]
         if not du:
             return others[0], _second(others[0], pts)
         if g is None:
@@ -555,16 +709,18 @@ class FishSchool(App):
             f = self._passage(beams, ref, self._body + obs_max)
             if f is not None:
                 self.passage = f
-                cand = self._in_sector(pts, f, self._sector)
-                s1 = cand[0] if cand else self._virtual(f)
+                s1 = self._first_in_sector(pts, f, self._sector)
+                if s1 is None:
+                    s1 = self._virtual(f)
                 return MODE_PARTITION, s1, self._second_or_virtual(s1, pts, g)
         if self._unify and pts:
             pair = self._unification(pts, g)
             if pair is not None:
                 return MODE_UNIFICATION, pair[0], pair[1]
         if g is not None:
-            cand = self._in_sector(pts, g, self._sector)
-            s1 = cand[0] if cand else self._virtual(g)
+            s1 = self._first_in_sector(pts, g, self._sector)
+            if s1 is None:
+                s1 = self._virtual(g)
         elif pts:
             s1 = pts[0]
         else:
@@ -592,7 +748,12 @@ class FishSchool(App):
                dt: float) -> Command:
         """(v, omega) toward the target with the safety layer (the module docstring)."""
         ux, uy = tx, ty
-        close = [p for p in pts if p.r < self._safety]
+        safety = self._safety
+        close = []
+        for p in pts:                                  # sorted by range: the close ones lead
+            if not p.r < safety:
+                break
+            close.append(p)
         for p in close:
             push = self._k_s * (self._safety - p.r) / p.r
             ux -= push * p.x
@@ -614,7 +775,7 @@ class FishSchool(App):
         o_span = max(self._R - self._clear, _TINY)
         for hit in beams:
             if hit is not None and hit[1] < self._R:
-                cx, cy = math.cos(hit[0]), math.sin(hit[0])
+                cx, cy = hit[4], hit[5]                # cos, sin of the beam's angle
                 a = ux * cx + uy * cy                  # what drives toward the hit
                 if a > 0.0:
                     la = min(1.0, (self._R - hit[1]) / o_span) * a
@@ -671,17 +832,28 @@ class FishSchool(App):
         ct, st = math.cos(turn), math.sin(turn)
         budget = math.inf
         contact = 2.0 * self._body + self._clear
+        share = self._share
+        sorted_exit = share > 0.0
         for p in pts:
-            cx, cy = p.x / p.r, p.y / p.r
+            r = p.r
+            x = share * (r - contact)
+            # pts are sorted by range: x grows with it and c <= 1 (to rounding), so once x is
+            # above the budget no later robot's x / c can lower it
+            if sorted_exit and x > 0.0 and x >= budget * _GOV_MARGIN:
+                break
+            cx, cy = p.x / r, p.y / r
             c = max(sgn * cx, sgn * (cx * ct + cy * st))
             if c > 1e-9:
-                budget = min(budget, self._share * (p.r - contact) / c)
+                x /= c                                   # = share * (p.r - contact) / c
+                if x < budget:                           # = min(budget, x)
+                    budget = x
+        share_wall, clear = self._share_wall, self._clear
         for hit in beams:
             if hit is not None:
-                cx, cy = math.cos(hit[0]), math.sin(hit[0])
+                cx, cy = hit[4], hit[5]                  # cos, sin of the beam's angle
                 c = max(sgn * cx, sgn * (cx * ct + cy * st))
                 if c > 1e-9:
-                    budget = min(budget, self._share_wall * (hit[1] - self._clear) / c)
+                    budget = min(budget, share_wall * (hit[1] - clear) / c)
         if budget == math.inf:
             return v
         if budget <= 0.0:
@@ -708,7 +880,16 @@ class FishSchool(App):
         wl, wr = obs.wheel_vel_rad_s
         self._v_meas = 0.5 * self._r_wheel * (wl + wr)
         self._w_meas = self._r_wheel * (wr - wl) / self._axle
-        pts = [p for p in all_pts if p.r <= self._sb]
+        sb = self._sb
+        if all_pts and not all_pts[-1].r <= sb:          # sorted by range: those within SB lead
+            n = 0
+            for p in all_pts:
+                if not p.r <= sb:
+                    break
+                n += 1
+            pts = all_pts[:n]
+        else:
+            pts = all_pts
         goal = self._goal(obs)
         beams = self._beams(obs, all_pts)
         self.goal_bearing = None if goal is None else goal[1]
