@@ -295,10 +295,15 @@ class RadioDriver:
         if len(data) < 3:
             raise _Malformed(f"RadioRx: {len(data)} bytes, expected at least 3")
         src = data[0] | data[1] << 8
-        payload = self._rx.feed(src, data[2], data[3:])
-        if payload is not None:
-            self.inbox.append((src, payload))
-            self.received += 1
+        frag = data[2]
+        if frag & 7:
+            payload = self._rx.feed(src, frag, data[3:])
+            if payload is None:
+                return
+        else:
+            payload = bytes(data[3:])           # one fragment: what Reassembler.feed returns for it
+        self.inbox.append((src, payload))
+        self.received += 1
 
     def take(self) -> list[tuple[int, bytes]]:
         inbox, self.inbox = self.inbox, []

@@ -125,6 +125,8 @@ from ..app import App, Command, Observation, radio_items, register, wrap_angle
 from ..params import merge_params, robot_defaults  # noqa: F401  (merge_params re-exported for observer_lf)
 
 _TWO_PI = 2.0 * math.pi
+_HALF_PI = 0.5 * math.pi
+_INF = math.inf
 _TINY = 1e-9
 _HEAD = struct.Struct("<BBhhhhhBB")
 _ENTRY = struct.Struct("<Bh")
@@ -206,6 +208,88 @@ def arc_contact(v: float, w: float, qx: float, qy: float, rc: float) -> float:
     c = (r * r + dd * dd - rc * rc) / (2.0 * r * dd)
     beta = math.acos(max(-1.0, min(1.0, c)))
     return r * max(delta - beta, 0.0)
+
+
+def _margin_and_free(v: float, w: float, near: list, s_stop: float, soft: float,
+                     fb_margin: float) -> tuple[float, float]:
+    """The DWA's per-candidate loop over the points near: margin = min_q arc_contact(v, w, q, rc)
+    - s_stop and free = min over obstacle points of arc_contact(v, w, q, rc + soft) (updated
+    while free > 0), both from inf, with arc_contact inlined: its mirror steps and turn radius
+    once per twist, the turn geometry of a point once for both radii (the same value when soft
+    is 0). The loop stops once the candidate can neither be admissible (margin < 0) nor the
+    fallback (margin <= fb_margin): the caller then skips it, as with the whole loop."""
+    margin = _INF
+    free = _INF
+    if abs(v) < 1e-6:                 # arc_contact is inf for every point: margin and free stay inf
+        return margin, free
+    neg_x = v < 0.0                   # reversing = driving forward in the mirror x -> -x
+    if neg_x:
+        v, w = -v, -w
+    neg_y = w < 0.0                   # right turn = left turn in the mirror y -> -y
+    if neg_y:
+        w = -w
+    straight = w < 1e-4 * v
+    if not straight:
+        r = v / w                     # centre of the turn at (0, r)
+        rr = r * r
+        r2 = 2.0 * r
+    sqrt, hypot, atan2, acos, sin = math.sqrt, math.hypot, math.atan2, math.acos, math.sin
+    for qx, qy, rc, obstacle in near:
+        if neg_x:
+            qx = -qx
+        if neg_y:
+            qy = -qy
+        q2 = qx * qx + qy * qy
+        rc_f = rc + soft if obstacle and free > 0.0 else None    # the second radius, if wanted
+        if straight:
+            if q2 < rc * rc:
+                s_c = 0.0 if qx > 0.0 else _INF
+            elif abs(qy) < rc and qx > 0.0:
+                s_c = qx - sqrt(rc * rc - qy * qy)
+            else:
+                s_c = _INF
+            if rc_f is not None and rc_f != rc:
+                if q2 < rc_f * rc_f:
+                    s_f = 0.0 if qx > 0.0 else _INF
+                elif abs(qy) < rc_f and qx > 0.0:
+                    s_f = qx - sqrt(rc_f * rc_f - qy * qy)
+                else:
+                    s_f = _INF
+            else:
+                s_f = s_c
+        else:
+            dy = qy - r
+            dd = hypot(qx, dy)
+            delta = atan2(dy, qx) + _HALF_PI               # travel angle of the closest approach
+            if delta < 0.0:
+                delta += _TWO_PI
+            elif delta >= _TWO_PI:
+                delta -= _TWO_PI
+            if q2 < rc * rc:
+                s_c = 0.0 if sin(delta) > 0.0 else _INF
+            elif abs(dd - r) >= rc or dd <= 0.0:
+                s_c = _INF
+            else:
+                c = (rr + dd * dd - rc * rc) / (r2 * dd)
+                s_c = r * max(delta - acos(max(-1.0, min(1.0, c))), 0.0)
+            if rc_f is not None and rc_f != rc:
+                if q2 < rc_f * rc_f:
+                    s_f = 0.0 if sin(delta) > 0.0 else _INF
+                elif abs(dd - r) >= rc_f or dd <= 0.0:
+                    s_f = _INF
+                else:
+                    c = (rr + dd * dd - rc_f * rc_f) / (r2 * dd)
+                    s_f = r * max(delta - acos(max(-1.0, min(1.0, c))), 0.0)
+            else:
+                s_f = s_c
+        d = s_c - s_stop
+        if d < margin:
+            margin = d
+        if rc_f is not None and s_f < free:
+            free = s_f
+        if margin < 0.0 and margin <= fb_margin:
+            break                     # dead: the rest can only lower the margin
+    return margin, free
 
 
 class WaypointPath:
@@ -815,16 +899,7 @@ class Lft(App):
             if not self._reverse and v < -1e-9:
                 continue
             s_stop = abs(v) * self._lag + v * v / (2.0 * self._brake)
-            margin = math.inf
-            free = math.inf
-            for qx, qy, rc, obstacle in near:
-                s_c = arc_contact(v, w, qx, qy, rc)
-                if s_c - s_stop < margin:
-                    margin = s_c - s_stop
-                if obstacle and free > 0.0:
-                    s_f = arc_contact(v, w, qx, qy, rc + soft)
-                    if s_f < free:
-                        free = s_f
+            margin, free = _margin_and_free(v, w, near, s_stop, soft, fb_margin)
             if margin > fb_margin:
                 fb_margin, fallback = margin, (wl, wr)
             if margin < 0.0:
