@@ -487,7 +487,12 @@ class ObserverLf(App):
             a = th + _TWO_PI * i / k
             hx = x + (body + rho) * math.cos(a)
             hy = y + (body + rho) * math.sin(a)
-            if any(math.hypot(hx - rx, hy - ry) < reach for _, rx, ry, _ in robots):
+            robot = False                          # any(...) over the robots, without the generator
+            for _, rx, ry, _ in robots:
+                if math.hypot(hx - rx, hy - ry) < reach:
+                    robot = True
+                    break
+            if robot:
                 pts.append(None)
                 continue
             pts.append((hx, hy, rho))
