@@ -30,10 +30,41 @@ def pack(frames: list[Frame]) -> bytes:
     return b"".join(parts)
 
 
+# Bundle layouts seen, by payload length: (the struct of the whole bundle, its frames' dlcs).
+# A robot's rx bundle keeps its layout from tick to tick while its neighbour count stays the
+# same, so one C-level unpack of the whole bundle replaces the frame-by-frame loop.
+_LAYOUTS: dict[int, tuple] = {}
+_LAYOUTS_MAX = 128
+
+
 def unpack(payload: bytes) -> list[Frame]:
-    """Split a bundle into frames; raises MalformedFrame if it is truncated or corrupt."""
+    """Split a bundle into frames; raises MalformedFrame if it is truncated or corrupt.
+
+    Fast path: the bundle is unpacked with the layout last seen at its length, and that is
+    accepted only when every frame's dlc field is the layout's and every id is an 11-bit one:
+    then the frame-by-frame walk would read exactly these headers at exactly these offsets (it
+    ends at the end of the payload), so the frames are the same. Otherwise the walk decides."""
     if type(payload) is not bytes:
         payload = memoryview(payload).tobytes()     # slices of bytes are bytes: each frame's data
+    n = len(payload)
+    layout = _LAYOUTS.get(n)
+    if layout is not None:
+        fields = layout[0](payload)
+        if fields[1::3] == layout[1]:
+            ids = fields[0::3]
+            if max(ids) <= 0x7FF:
+                return list(zip(ids, fields[2::3]))
+    frames = _walk(payload)
+    if frames:
+        dlcs = tuple(len(d) for _, d in frames)
+        if len(_LAYOUTS) >= _LAYOUTS_MAX:
+            _LAYOUTS.clear()
+        _LAYOUTS[n] = (struct.Struct("<" + "".join([f"HB{d}s" for d in dlcs])).unpack, dlcs)
+    return frames
+
+
+def _walk(payload: bytes) -> list[Frame]:
+    """unpack, frame by frame (``payload`` is bytes)."""
     frames: list[Frame] = []
     append = frames.append
     hdr = _HDR_UNPACK_FROM

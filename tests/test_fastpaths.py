@@ -133,6 +133,38 @@ def test_unpack_of_garbage_equals_the_reference(blob):
     assert outcome(frames.unpack, blob) == outcome(ref_unpack, blob)
 
 
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.lists(frame_st, max_size=20), min_size=1, max_size=6), st.data())
+def test_unpack_from_remembered_layouts_equals_the_reference(bundles, data):
+    """unpack remembers a layout per payload length: bundles of one length with other layouts
+    (a byte moved from one frame to the next), corrupted ones (a byte changed: an id over 11
+    bits, a dlc), in any order and twice over, still give exactly what the walk gives."""
+    frames._LAYOUTS.clear()
+    blobs = []
+    for fr in bundles:
+        blob = ref_pack(fr)
+        blobs.append(blob)
+        if len(fr) >= 2 and fr[0][1] and len(fr[1][1]) < 8:
+            (i0, d0), (i1, d1) = fr[0], fr[1]
+            blobs.append(ref_pack([(i0, d0[:-1]), (i1, d0[-1:] + d1)] + fr[2:]))
+        if blob:
+            k = data.draw(st.integers(0, len(blob) - 1))
+            blobs.append(blob[:k] + bytes([data.draw(st.integers(0, 255))]) + blob[k + 1:])
+    order = data.draw(st.permutations(blobs))
+    for blob in order + order:
+        got = outcome(frames.unpack, blob)
+        assert got == outcome(ref_unpack, blob)
+        assert got[0] == "raises" or all(type(d) is bytes for _, d in got[1])
+
+
+def test_unpack_layouts_stay_bounded():
+    frames._LAYOUTS.clear()
+    for k in range(1, 400):
+        blob = ref_pack([(0x100, bytes(8))] * (k // 8) + [(0x181, bytes(k % 8))])
+        assert frames.unpack(blob) == ref_unpack(blob)
+    assert 0 < len(frames._LAYOUTS) <= frames._LAYOUTS_MAX
+
+
 @pytest.mark.parametrize("bad", [[(0x800, b"")], [(-1, b"")], [(0x100, bytes(9))]])
 def test_pack_rejects_what_the_reference_rejects(bad):
     with pytest.raises(ValueError):
