@@ -395,16 +395,17 @@ class ApPolygon(App):
     def _chirality(self) -> tuple[float, float]:
         """Majority of the signs, and the pull to the mirror position if ours disagrees."""
         n = self.n_robots
-        total = first = 0
+        me = self.robot_id
+        total = first = sig = 0
         for j in range(n):
             sj = self._turn(j)
+            if j == me:
+                sig = sj                                 # = self._turn(me) (a function of the positions)
             if sj:
                 total += sj
                 if not first:
                     first = sj
         major = 1 if total > 0 else (-1 if total < 0 else first)
-        me = self.robot_id
-        sig = self._turn(me)
         self.sigma = sig
         self.majority = major
         if not sig or not major or sig == major:
