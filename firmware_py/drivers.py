@@ -24,7 +24,7 @@ REARM_INTERVAL_S = 0.5   # how often the motor driver retries arming an axis tha
 # ``decode`` rejects raises MalformedFrame (the runtime counts and drops it), as decode would.
 _Malformed = m.MalformedFrame
 _CLOCK_UNPACK = m.ClockTick.FMT.unpack
-_RAB_UNPACK = m.RabReading.FMT.unpack
+_RAB_ID, _RAB_UNPACK = m.RabReading.CAN_ID, m.RabReading.FMT.unpack
 _PROX_UNPACK = m.Proximity.FMT.unpack
 _GOAL_UNPACK = m.GoalReading.FMT.unpack
 _POSE_XY_UNPACK = m.PoseXY.FMT.unpack
@@ -181,6 +181,43 @@ class RabDriver:
         nbs.append(n)
 
 
+    def ingest_run(self, data: bytes, rest) -> tuple[int, tuple | None]:
+        """``ingest_data`` of a RAB_READING frame's data and of the RAB_READING frames that
+        follow it in the iterator ``rest`` of (can_id, data) frames, in one loop (the bulk of a
+        big swarm's traffic). Returns the number of those frames whose length is wrong (the
+        runtime counts them as malformed: dropped) and the first frame of ``rest`` that is not a
+        RAB_READING (None at the end)."""
+        bad = 0
+        nbs = self.neighbours
+        pool = self._pool
+        rab_id = _RAB_ID
+        while True:
+            if len(data) == 8:
+                robot_id, range_mm, bearing, index, count = _RAB_UNPACK(data)
+                if index == 0:
+                    if len(nbs) != self._expect:
+                        self.incomplete += 1
+                    self.neighbours = nbs = []
+                    self._expect = count
+                if count:
+                    k = len(nbs)
+                    if k >= len(pool):
+                        pool.append(Neighbour(0, 0.0, 0.0))
+                    n = pool[k]
+                    n.id = -1 if robot_id == _ANONYMOUS_ID else robot_id
+                    n.range_m = range_mm / _RANGE_SCALE
+                    n.bearing_rad = bearing / _BEARING_SCALE
+                    nbs.append(n)
+            else:
+                bad += 1
+            frame = next(rest, None)
+            if frame is None:
+                return bad, None
+            can_id, data = frame
+            if can_id != rab_id:
+                return bad, frame
+
+
 class ProximityDriver:
     """Proximity ring: K beams, four a frame, millimetres from the body rim."""
     __slots__ = ("ranges_m", "max_m")
@@ -296,12 +333,25 @@ class RadioDriver:
             raise _Malformed(f"RadioRx: {len(data)} bytes, expected at least 3")
         src = data[0] | data[1] << 8
         frag = data[2]
-        if frag & 7:
-            payload = self._rx.feed(src, frag, data[3:])
-            if payload is None:
-                return
-        else:
+        count = (frag & 7) + 1
+        if count == 1:
             payload = bytes(data[3:])           # one fragment: what Reassembler.feed returns for it
+        else:                                   # self._rx.feed(src, frag, data[3:]), inlined
+            rx = self._rx
+            parts = rx._parts
+            seq = frag >> 6
+            cur = parts.get(src)
+            if cur is None or cur[0] != seq or cur[1] != count:
+                if cur is not None:
+                    rx.incomplete += 1
+                cur = (seq, count, [None] * count)
+                parts[src] = cur
+            got = cur[2]
+            got[(frag >> 3) & 7] = bytes(data[3:])
+            if None in got:
+                return
+            del parts[src]
+            payload = b"".join(got)
         self.inbox.append((src, payload))
         self.received += 1
 

@@ -29,6 +29,7 @@ from .app import App, Command, Geometry, Observation
 from .drivers import ClockDriver, GoalDriver, PoseDriver, ProximityDriver, RabDriver, RadioDriver, WheelDriver
 
 _MALFORMED = m.MalformedFrame
+_RAB_ID = m.RabReading.CAN_ID
 _TICK_DONE_ID, _TICK_DONE_PACK = m.TickDone.CAN_ID, m.TickDone.FMT.pack
 _TELEMETRY_ID, _TELEMETRY_PACK = m.Telemetry.CAN_ID, m.Telemetry.FMT.pack
 HOST_JOIN_TIMEOUT_S = 30.0
@@ -128,7 +129,15 @@ class Runtime:
     def ingest_frames(self, frames: list[Frame]) -> None:
         """Hand each frame to its driver, in arrival order; malformed ones are counted and dropped."""
         get = self._handlers.get
-        for can_id, data in frames:
+        rab_run = self.rab.ingest_run
+        rest = iter(frames)
+        for can_id, data in rest:
+            if can_id == _RAB_ID:       # this one and the RAB_READING frames after it, in one call
+                bad, frame = rab_run(data, rest)
+                self.malformed += bad
+                if frame is None:
+                    break
+                can_id, data = frame
             handler = get(can_id)
             if handler is None:
                 self.malformed += 1     # an unknown id, or a valid frame that is not meant for the firmware

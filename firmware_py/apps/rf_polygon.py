@@ -441,13 +441,14 @@ class RfPolygon(App):
         pv_x = pv_y = nx_x = nx_y = 0.0
         have_pv = have_nx = inside = False
         valid = 0
+        cos, sin, isfinite, index = math.cos, math.sin, math.isfinite, operator.index
         for nb in nbs:
             r = nb.range_m
             phi = nb.bearing_rad
-            if not (r > 0.0 and math.isfinite(r) and math.isfinite(phi)):
+            if not (r > 0.0 and isfinite(r) and isfinite(phi)):
                 continue
-            cx = math.cos(phi)
-            cy = math.sin(phi)
+            cx = cos(phi)
+            cy = sin(phi)
             nb_x[valid] = r * cx
             nb_y[valid] = r * cy
             gv_c[valid] = cx
@@ -457,10 +458,12 @@ class RfPolygon(App):
                 f = k_s2 * (r - safety)
                 saf_x += f * cx
                 saf_y += f * cy
-            try:
-                j = operator.index(nb.id)
-            except TypeError:
-                continue
+            j = nb.id
+            if type(j) is not int:                     # the driver's ids are ints
+                try:
+                    j = index(j)
+                except TypeError:
+                    continue
             if not 0 <= j < n or seen[j] == tick:
                 continue
             seen[j] = tick
