@@ -19,7 +19,7 @@ demo: $(STAMP)
 	$(VENV)/bin/shoal demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2    # two workers: the suite is half waiting on robot processes, half CPU
 
 bench: $(STAMP)
 	$(VENV)/bin/shoal bench

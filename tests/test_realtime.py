@@ -135,15 +135,19 @@ def test_observers_see_each_ticks_readings(run):
     assert seen[0][2] == [2, 2, 2] and seen[0][3] == (3, 8) and seen[0][4] == 3
 
 
-def test_robots_run_below_the_host():
-    """The simulator stands in for physics: on a loaded machine a robot overruns, the world does not lag."""
+def test_robots_run_below_the_host_in_real_time_only():
+    """The simulator stands in for physics: on a loaded machine a real-time robot overruns, the
+    world does not lag. In lockstep the host waits for the robots anyway."""
     import os
     import tempfile
     from pathlib import Path
     from tools.launcher import ROBOT_NICE, run_scenario
     from tools.scenario import load_scenario
-    seen = []
-    with tempfile.TemporaryDirectory() as d:
-        run_scenario(load_scenario("polygon", [], {"run.robots": 2, "run.duration_s": 0.5}), Path(d), log=lambda s: None,
-                     on_joined=lambda robots: seen.extend(os.getpriority(os.PRIO_PROCESS, r.proc.pid) for r in robots))
-    assert seen == [ROBOT_NICE] * 2
+    seen = {}
+    for clock in ("realtime", "lockstep"):
+        with tempfile.TemporaryDirectory() as d:
+            run_scenario(load_scenario("polygon", [], {"run.robots": 2, "run.duration_s": 0.5, "run.clock": clock}),
+                         Path(d), log=lambda s: None, on_joined=lambda robots: seen.__setitem__(
+                             clock, [os.getpriority(os.PRIO_PROCESS, r.proc.pid) for r in robots]))
+    assert seen["realtime"] == [ROBOT_NICE] * 2
+    assert seen["lockstep"] == [os.getpriority(os.PRIO_PROCESS, 0)] * 2

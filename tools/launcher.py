@@ -157,10 +157,12 @@ def precompile_firmware() -> None:
                     pass
 
 
-ROBOT_NICE = 19     # robots run at the lowest normal priority, below the host: the simulator stands
-                    # in for physics, which never waits. CFS weighs each task by its nice value, so
-                    # against a hundred busy robots only the lowest one leaves the host its share
-                    # (measured: at nice 10 a 120-robot real-time host lagged 0.37 s, see benchmarks)
+ROBOT_NICE = 19     # real time: robots run at the lowest normal priority, below the host: the
+                    # simulator stands in for physics, which never waits. CFS weighs each task by its
+                    # nice value, so against a hundred busy robots only the lowest one leaves the
+                    # host its share (measured: at nice 10 a 120-robot host lagged 0.37 s). Lockstep
+                    # keeps them at the host's priority: there the host waits for them anyway, and a
+                    # busy machine must not starve them into deadline misses.
 
 
 def _below_the_host(pid: int) -> None:
@@ -183,7 +185,8 @@ def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,
         with open(path, "wb") as log:
             proc = subprocess.Popen(firmware_command(sc, i, run_id, endpoint), stdin=subprocess.DEVNULL,
                                     stdout=log, stderr=subprocess.STDOUT, close_fds=False)   # fds are CLOEXEC (Python, Rust): vfork, 15x cheaper
-        _below_the_host(proc.pid)
+        if sc.run.clock == "realtime":
+            _below_the_host(proc.pid)
         robots.append(RobotProcess(i, proc, path))
     return robots
 
