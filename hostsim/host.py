@@ -67,6 +67,7 @@ class Host:
         self._wall0: float | None = None
         self._joined_at_start: list[int] = []
         self.realtime = RealtimeStats(realtime_tolerance_s)
+        self._listening = False
 
     # ------------------------------------------------------------------ liveliness
     def _on_robot(self, rid: int, alive: bool) -> None:
@@ -90,6 +91,13 @@ class Host:
                 self.log(f"robot {rid} lost at t = {self.sim.t_s:.2f} s (its liveliness token disappeared)")
         return set(gone)
 
+    def listen(self) -> None:
+        """Start hearing robots (their joins, deaths and answers); ``run`` does it if not done.
+        Call it before any robot can appear: on CAN a robot's join is a one-shot FW_HELLO frame."""
+        if not self._listening:
+            self._listening = True
+            self.transport.start(self.n, self._on_robot)
+
     def wait_for_robots(self, expected: set[int]) -> set[int]:
         """Block until every expected robot has joined or the join timeout passed."""
         end = time.monotonic() + self.join_timeout_s
@@ -107,10 +115,13 @@ class Host:
         return joined
 
     # ------------------------------------------------------------------ run
-    def run(self, expected: set[int] | None = None, on_joined: Callable[[set[int]], None] | None = None) -> HostResult:
+    def run(self, expected: set[int] | None = None, on_joined: Callable[[set[int]], None] | None = None,
+            since: float | None = None) -> HostResult:
+        """Wait for the robots (``since``: the monotonic time they were started, for the log),
+        then run the clock to the end of the scenario."""
         expected = set(range(self.n)) if expected is None else expected
-        self.transport.start(self.n, self._on_robot)
-        t_join = time.monotonic()
+        t_join = time.monotonic() if since is None else since
+        self.listen()
         joined = self.wait_for_robots(expected)
         missing = sorted(set(range(self.n)) - joined)
         self.log(f"{len(joined)} of {self.n} robots joined in {time.monotonic() - t_join:.1f} s"

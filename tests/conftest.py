@@ -28,6 +28,29 @@ def children_of(pid: int) -> list[int]:
     return [int(x) for x in out.split()]
 
 
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid``: a launcher's robots are children of its robot spawner."""
+    todo, seen = [pid], []
+    while todo:
+        for c in children_of(todo.pop()):
+            seen.append(c)
+            todo.append(c)
+    return seen
+
+
+def robots_of(launcher_pid: int) -> dict[int, int]:
+    """{robot id: pid} of a launcher's robot processes (their kernel name is robotK)."""
+    out = {}
+    for pid in descendants(launcher_pid):
+        try:
+            comm = open(f"/proc/{pid}/comm").read().strip()
+        except OSError:
+            continue
+        if comm.startswith("robot") and comm[5:].isdigit():
+            out[int(comm[5:])] = pid
+    return out
+
+
 def pid_alive(pid: int) -> bool:
     try:
         with open(f"/proc/{pid}/stat") as f:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import children_of, wait_until
+from conftest import robots_of, wait_until
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -74,8 +74,7 @@ def test_killed_can_robot_is_detected(tmp_path):
     threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True).start()
     try:
         assert wait_until(lambda: any("3 of 3 robots joined" in l for l in lines), 60), lines
-        victim = [k for k in children_of(p.pid)
-                  if "--robot-id 1 " in open(f"/proc/{k}/cmdline").read().replace("\0", " ")][0]
+        victim = robots_of(p.pid)[1]
         os.kill(victim, signal.SIGKILL)
         assert wait_until(lambda: any("robot 1 lost" in l for l in lines), 20), lines
         p.send_signal(signal.SIGINT)

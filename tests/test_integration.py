@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import children_of, pid_alive, wait_until
+from conftest import descendants, pid_alive, robots_of, wait_until
 
 
 def reached(m):
@@ -79,8 +79,8 @@ def test_killing_the_launcher_leaves_no_process(tmp_path):
     p = subprocess.Popen(shoal("run", "polygon", "--duration", "600", "--clock", "realtime", "--quiet",
                                "--out", str(tmp_path / "o")), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        assert wait_until(lambda: len(children_of(p.pid)) == 8, 60), "robots never started"
-        kids = children_of(p.pid)
+        assert wait_until(lambda: len(robots_of(p.pid)) == 8, 60), "robots never started"
+        kids = descendants(p.pid)                                 # the robots and their spawner
         p.send_signal(signal.SIGKILL)
         p.wait()
         assert wait_until(lambda: not any(pid_alive(k) for k in kids), 10.0), "robots outlived the launcher"
@@ -97,12 +97,12 @@ def test_ctrl_c_keeps_results_and_reports_a_dead_robot(tmp_path):
     reader = threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True)
     reader.start()
     try:
-        assert wait_until(lambda: len(children_of(p.pid)) == 8, 60)
-        victim = [k for k in children_of(p.pid) if "--robot-id 3 " in open(f"/proc/{k}/cmdline").read().replace("\0", " ")][0]
+        assert wait_until(lambda: len(robots_of(p.pid)) == 8, 60)
+        victim = robots_of(p.pid)[3]
         assert wait_until(lambda: any("8 of 8 robots joined" in l for l in lines), 60), lines
         os.kill(victim, signal.SIGKILL)
         assert wait_until(lambda: any("robot 3 lost" in l for l in lines), 20), lines
-        kids = children_of(p.pid)
+        kids = descendants(p.pid)
         p.send_signal(signal.SIGINT)
         p.wait(30)
         reader.join(5)
@@ -130,9 +130,8 @@ def test_hung_robot_misses_deadlines_then_is_dropped(tmp_path):
     reader.start()
     victim = None
     try:
-        assert wait_until(lambda: len(children_of(p.pid)) == 8, 60)
-        victim = [k for k in children_of(p.pid)
-                  if "--robot-id 2 " in open(f"/proc/{k}/cmdline").read().replace("\0", " ")][0]
+        assert wait_until(lambda: len(robots_of(p.pid)) == 8, 60)
+        victim = robots_of(p.pid)[2]
         assert wait_until(lambda: any("8 of 8 robots joined" in l for l in lines), 60), lines
         os.kill(victim, signal.SIGSTOP)
         assert wait_until(lambda: any("robot 2 lost" in l for l in lines), 20), lines
@@ -202,7 +201,7 @@ def test_external_robot_joins_and_the_run_proceeds(tmp_path):
         assert wait_until(lambda: any("-m firmware_py" in l for l in lines), 60), lines
         cmd = shlex.split([l for l in lines if "-m firmware_py" in l][0])
         assert "--die-with-parent" not in cmd and cmd[cmd.index("--robot-id") + 1] == "1"
-        assert len(children_of(p.pid)) == 2                      # robots 0 and 2 only
+        assert wait_until(lambda: sorted(robots_of(p.pid)) == [0, 2], 30)   # robots 0 and 2 only
         ext = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         p.wait(60)
         ext_out, _ = ext.communicate(timeout=10)

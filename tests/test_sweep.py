@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import children_of, pid_alive, wait_until
+from conftest import descendants, pid_alive, wait_until
 from tools import sweep as sw
 from tools.scenario import ScenarioError
 
@@ -239,15 +239,6 @@ def test_tiny_real_sweep(tmp_path, capsys):
     assert (out / "sweep.png").stat().st_size > 5000
     assert str(out / "sweep.csv") in captured.out and "ok/runs" in captured.out
     print(f"tiny sweep wall time {wall:.1f} s")
-
-
-def descendants(pid: int) -> list[int]:
-    todo, seen = [pid], []
-    while todo:
-        for c in children_of(todo.pop()):
-            seen.append(c)
-            todo.append(c)
-    return seen
 
 
 def test_ctrl_c_stops_runs_leaves_no_process_and_writes_the_csv(tmp_path):

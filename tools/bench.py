@@ -20,6 +20,7 @@ Sections (each prints its figures as it goes; ``--json`` prints them all as one 
 from __future__ import annotations
 
 import json
+import os
 import secrets
 import statistics
 import subprocess
@@ -202,13 +203,17 @@ def can_section(say=print) -> dict:
     return row
 
 
-def robot_process_figures(samples: int = 5) -> tuple[float, float]:
-    """(median start-up time to liveliness token in ms, median RSS in MB) of one firmware process."""
+def robot_process_figures(samples: int = 5, forked: bool = False) -> tuple[float, float]:
+    """(median start-up time to liveliness token in ms, median RSS in MB) of one firmware process:
+    ``python -m firmware_py`` (as a user starts one by hand), or forked from the spawner (as the
+    launcher starts them; the spawner itself is started beforehand, once)."""
     from .launcher import firmware_command
     from .scenario import load_scenario
+    from .spawn import Spawner
     sc = load_scenario("polygon", [], {"run.robots": 1})
     startup, rss = [], []
-    for _ in range(samples):
+    spawner = Spawner() if forked else None
+    for k in range(samples):
         run_id = "b" + secrets.token_hex(5)
         endpoint = free_tcp_endpoint()
         with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
@@ -216,7 +221,10 @@ def robot_process_figures(samples: int = 5) -> tuple[float, float]:
             joined = []
             bus.watch_tokens(topics.ALL_ROBOTS_ALIVE, lambda t, alive: alive and joined.append(time.perf_counter()))
             t0 = time.perf_counter()
-            p = subprocess.Popen(firmware_command(sc, 0, run_id, endpoint), stdout=subprocess.DEVNULL)
+            if spawner is not None:
+                p = spawner.spawn(k, firmware_command(sc, 0, run_id, endpoint, managed=False)[3:], Path(os.devnull))
+            else:
+                p = subprocess.Popen(firmware_command(sc, 0, run_id, endpoint), stdout=subprocess.DEVNULL)
             try:
                 if not _wait(lambda: joined, 60):
                     raise RuntimeError("robot did not join")
@@ -229,13 +237,18 @@ def robot_process_figures(samples: int = 5) -> tuple[float, float]:
                     p.wait(5)
                 except subprocess.TimeoutExpired:
                     p.kill()
+    if spawner is not None:
+        spawner.close()
     return statistics.median(startup), statistics.median(rss)
 
 
 def startup_section(say=print) -> dict:
     ms, mb = robot_process_figures()
-    say(f"startup: one robot process: {ms:.0f} ms from spawn to its liveliness token, RSS {mb:.1f} MB (medians of 5)")
-    return {"robot_startup_ms": ms, "robot_rss_mb": mb}
+    fms, fmb = robot_process_figures(forked=True)
+    say(f"startup: one robot process, python -m firmware_py: {ms:.0f} ms from spawn to its liveliness token, "
+        f"RSS {mb:.1f} MB; forked from the spawner (as the launcher starts them): {fms:.0f} ms, RSS {fmb:.1f} MB "
+        f"(medians of 5)")
+    return {"robot_startup_ms": ms, "robot_rss_mb": mb, "forked_startup_ms": fms, "forked_rss_mb": fmb}
 
 
 SECTIONS = ("lockstep", "realtime", "quality", "can", "startup", "recording")

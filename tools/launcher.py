@@ -34,6 +34,7 @@ from hostsim.start import start_poses
 from hostsim.world import World, world_from_tables
 
 from . import results as res
+from .spawn import ForkedProcess, Spawner
 from .scenario import Scenario, geometry_of
 from .watch import Watch
 
@@ -51,7 +52,7 @@ class Interrupted(KeyboardInterrupt):
 @dataclass
 class RobotProcess:
     robot_id: int
-    proc: subprocess.Popen
+    proc: ForkedProcess          # subprocess.Popen's interface
     log_path: Path
     returncode: int | None = None
 
@@ -165,30 +166,26 @@ ROBOT_NICE = 19     # real time: robots run at the lowest normal priority, below
                     # busy machine must not starve them into deadline misses.
 
 
-def _below_the_host(pid: int) -> None:
-    """Lower a freshly spawned robot's scheduling priority (its threads, created later, inherit it)."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, pid, ROBOT_NICE)
-    except OSError:
-        pass
-
-
-def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path,
+def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path, spawner: Spawner,
                  external: frozenset[int] = frozenset()) -> list[RobotProcess]:
+    """Fork every robot not in ``external`` from the spawner, each running what
+    ``firmware_command`` would run, its output in ``log_dir/robot_K.log``."""
     log_dir.mkdir(parents=True, exist_ok=True)
-    precompile_firmware()
+    nice = ROBOT_NICE if sc.run.clock == "realtime" else 0
     robots = []
     for i in range(sc.run.robots):
         if i in external:
             continue
         path = log_dir / f"robot_{i}.log"
-        with open(path, "wb") as log:
-            proc = subprocess.Popen(firmware_command(sc, i, run_id, endpoint), stdin=subprocess.DEVNULL,
-                                    stdout=log, stderr=subprocess.STDOUT, close_fds=False)   # fds are CLOEXEC (Python, Rust): vfork, 15x cheaper
-        if sc.run.clock == "realtime":
-            _below_the_host(proc.pid)
-        robots.append(RobotProcess(i, proc, path))
+        argv = firmware_command(sc, i, run_id, endpoint, managed=False)[3:]    # after "python -m firmware_py"
+        robots.append(RobotProcess(i, spawner.spawn(i, argv, path, nice), path))
     return robots
+
+
+def start_spawner(sc: Scenario) -> Spawner:
+    """The process robots are forked from, with the firmware (and python-can on CAN) loaded."""
+    precompile_firmware()
+    return Spawner(preload=("can", "bus.can_interface") if sc.run.bus == "can" else ())
 
 
 def reap(robots: list[RobotProcess], grace_s: float | None = None) -> None:
@@ -288,6 +285,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
     capture_can = sc.run.bus == "can" and record != "off"     # run.mcap's CAN frames come from the captures
     previous = signal.signal(signal.SIGTERM, _raise_interrupted)
     robots: list[RobotProcess] = []
+    spawner: Spawner | None = None
     result = None
     extra: dict = {}
     wall0 = time.monotonic()
@@ -301,6 +299,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                         clock=sc.run.clock, deadline_s=sc.run.deadline_s, join_timeout_s=join_timeout,
                         realtime_tolerance_s=sc.run.realtime_tolerance_s, progress=progress, log=log,
                         on_tick=observe)
+            host.listen()                           # before anything can connect and say hello
             for k in sorted(external):
                 log(f"waiting for external robot {k}; start it with:\n  "
                     + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False)))
@@ -310,8 +309,9 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                     on_joined(robots)
             try:
                 t_spawn = time.monotonic()
-                robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", external)
-                result = host.run(on_joined=joined)
+                spawner = start_spawner(sc)
+                robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", spawner, external)
+                result = host.run(on_joined=joined, since=t_spawn)
             except KeyboardInterrupt:
                 result = host.partial_result(interrupted=True)
             finally:
@@ -322,6 +322,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                 t_reap = time.monotonic()
                 reap(robots)
                 extra["exit_s"] = time.monotonic() - t_reap
+                if spawner is not None:
+                    spawner.close()
     finally:
         signal.signal(signal.SIGTERM, previous)
         watch.stop_live()
