@@ -12,6 +12,7 @@ import os
 import random
 import signal
 import sys
+import threading
 
 from .app import Geometry, get_app
 from .runtime import Runtime
@@ -32,6 +33,22 @@ def die_with_parent(parent_pid: int = 0) -> None:
     if parent_pid and os.getppid() != parent_pid:
         print(f"robot: launcher {parent_pid} died before this robot started; exiting", file=sys.stderr)
         raise SystemExit(1)
+
+
+STOP_SIGNALS = {signal.SIGTERM, signal.SIGINT}
+STOP_DEADLINE_S = 5.0
+
+
+def _stop_on_signal(rt: Runtime) -> None:
+    """The first SIGTERM / SIGINT asks the loop to stop (it reports and closes the bus). The
+    process then has STOP_DEADLINE_S to end by itself; past that, or at a second signal, it
+    ends at once: a robot told to stop never outlives its run, whatever the bus is doing."""
+    sig = signal.sigwait(STOP_SIGNALS)
+    rt.stop(signal.Signals(sig).name)
+    again = signal.sigtimedwait(STOP_SIGNALS, STOP_DEADLINE_S)
+    print(f"robot {rt.robot_id}: {'second signal' if again else 'stop took too long'}; exiting now",
+          file=sys.stderr, flush=True)
+    os._exit(128 + (again.si_signo if again else sig))
 
 
 def robot_seed(run_seed: int, robot_id: int) -> int:
@@ -92,14 +109,18 @@ def main(argv: list[str] | None = None) -> int:
     app_cls = get_app(args.app)
     app = app_cls(args.robot_id, args.n_robots, json.loads(args.params), geometry,
                   random.Random(robot_seed(args.seed, args.robot_id)))
+    # SIGTERM / SIGINT are taken by a thread of their own: the loop spends its idle time blocked
+    # in the bus's native recv, where a Python signal handler would not run until a message came
+    # (a robot whose host died would ignore SIGTERM forever). Blocked before the bus starts its
+    # threads, so they inherit the mask and the kernel hands the signal to sigwait.
+    signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
     link = open_link(args)
     rt = Runtime(args.robot_id, link, app, geometry, clock=args.clock, rate_hz=args.rate,
                  proximity_beams=args.proximity_beams, proximity_max_m=args.proximity_range,
                  log=lambda s: print(s, file=sys.stderr, flush=True))
     print(f"robot {args.robot_id}: app {args.app}, clock {args.clock} at {args.rate:g} Hz, "
           f"bus {args.bus} via {args.connect}, run {args.run_id}", flush=True)
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda signum, _f: rt.stop(signal.Signals(signum).name))
+    threading.Thread(target=_stop_on_signal, args=(rt,), name="signals", daemon=True).start()
     try:
         code = rt.run()
     finally:

@@ -196,7 +196,7 @@ class Runtime:
     def run(self) -> int:
         link = self.link
         link.open(self.stop)
-        if not link.wait_host(HOST_JOIN_TIMEOUT_S) and not self._stop.is_set():
+        if not self._wait_host(HOST_JOIN_TIMEOUT_S) and not self._stop.is_set():
             self.stop("no host")
             link.close()
             return 3
@@ -208,6 +208,17 @@ class Runtime:
         finally:
             link.close()
         return 0
+
+    def _wait_host(self, timeout_s: float) -> bool:
+        """Wait for the host's hello, in short slices so that a stop (SIGTERM) ends the wait."""
+        end = time.monotonic() + timeout_s
+        while not self._stop.is_set():
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            if self.link.wait_host(min(left, 0.05)):
+                return True
+        return False
 
     def _run_lockstep(self) -> None:
         link = self.link

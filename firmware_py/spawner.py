@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     if a.die_with_parent is not None:
         die_with_parent(a.die_with_parent)
-    signal.signal(signal.SIGTERM, lambda *_: os._exit(0))     # the robots follow (PR_SET_PDEATHSIG)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)     # the kernel ends it; the robots follow (PR_SET_PDEATHSIG)
     _preload(a.preload)
     return serve(sys.stdin.buffer, sys.stdout.buffer)
 

@@ -23,11 +23,21 @@ def test_a_robot_that_fails_reports_its_exit_code_and_output(tmp_path):
         sp.close()
 
 
-def test_a_killed_robot_is_reported_killed_and_its_name_is_robotK(tmp_path):
+@pytest.fixture
+def router():
+    """A real zenoh router for robots to connect to (no host on it: they wait for one)."""
+    from bus.zenoh_bus import ZenohBus
+    from tools.launcher import free_tcp_endpoint
+    endpoint = free_tcp_endpoint()
+    with ZenohBus("x", mode="router", endpoint=endpoint):
+        yield endpoint
+
+
+def test_a_killed_robot_is_reported_killed_and_its_name_is_robotK(tmp_path, router):
     sp = Spawner()
     try:
         # no host answers: the firmware waits for one (HOST_JOIN_TIMEOUT_S), long enough to look at it
-        proc = sp.spawn(7, ["--robot-id", "7", "--run-id", "x", "--n-robots", "8", "--connect", "tcp/127.0.0.1:9"],
+        proc = sp.spawn(7, ["--robot-id", "7", "--run-id", "x", "--n-robots", "8", "--connect", router],
                         tmp_path / "r7.log")
         assert wait_until(lambda: open(f"/proc/{proc.pid}/comm").read().strip() == "robot7", 10)
         assert proc.poll() is None
@@ -38,9 +48,9 @@ def test_a_killed_robot_is_reported_killed_and_its_name_is_robotK(tmp_path):
         sp.close()
 
 
-def test_robots_die_with_the_spawner(tmp_path):
+def test_robots_die_with_the_spawner(tmp_path, router):
     sp = Spawner()
-    proc = sp.spawn(1, ["--robot-id", "1", "--run-id", "x", "--n-robots", "2", "--connect", "tcp/127.0.0.1:9"],
+    proc = sp.spawn(1, ["--robot-id", "1", "--run-id", "x", "--n-robots", "2", "--connect", router],
                     tmp_path / "r1.log")
     assert wait_until(lambda: pid_alive(proc.pid), 10)
     sp.proc.kill()                                    # SIGKILL: no chance to clean up
@@ -55,3 +65,26 @@ def test_the_spawner_survives_a_bad_request():
     p = subprocess.Popen([sys.executable, "-m", "firmware_py.spawner"], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
     out, _ = p.communicate(b"not json\n{\"argv\": []}\n", timeout=30)
     assert p.returncode == 0 and out.count(b"bad request") == 2
+
+
+def test_sigterm_stops_a_robot_blocked_waiting_for_its_next_bundle(tmp_path, router):
+    """A robot whose host said hello and then went quiet sits in the bus's native recv; SIGTERM
+    must still stop it (a Python signal handler alone would wait for a message that never comes)."""
+    from bus import topics
+    from bus.zenoh_bus import ZenohBus
+    with ZenohBus("x", mode="client", endpoint=router) as host:
+        host.declare_token(topics.HOST_ALIVE)
+        seen = []
+        host.watch_tokens(topics.robot_alive(2), lambda _t, alive: seen.append(alive))
+        p = subprocess.Popen([sys.executable, "-m", "firmware_py", "--robot-id", "2", "--run-id", "x",
+                              "--n-robots", "3", "--connect", router], stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+        try:
+            assert wait_until(lambda: True in seen, 30), "the robot never joined"
+            time.sleep(0.3)                     # let it reach its recv (nothing will arrive)
+            p.send_signal(signal.SIGTERM)
+            out, _ = p.communicate(timeout=10)
+        finally:
+            p.kill()
+        assert p.returncode == 0, out
+        assert "SIGTERM" in out, out
