@@ -349,6 +349,10 @@ class Reassembler:
             return b"".join(got)
         return None
 
+    def forget(self, key: int) -> None:
+        """Drop what was collected from ``key`` (its sender restarted)."""
+        self._parts.pop(key, None)
+
 
 @dataclass(slots=True)
 class RadioTx(Message):

@@ -50,9 +50,15 @@ class RobotLink:
 END_OF_RUN_BUNDLE = pack([m.encode(m.RunControl(m.RUN_END))])   # the host's last word on a robot's rx
 
 
+HOST_LOST_GRACE_S = 3.0     # the host's liveliness gone this long: it is gone (not a reconnection)
+
+
 class BundleLink(RobotLink):
     """On a pub/sub Bus: one bundle a tick each way on ``robot/K/{rx,tx}``. The run ends with a
-    bundle holding only RUN_CONTROL end (as on CAN), or when the host's liveliness token goes."""
+    bundle holding only RUN_CONTROL end (as on CAN), or when the host's liveliness token has been
+    gone for ``HOST_LOST_GRACE_S``: a robot whose session was dropped (it hung past its lease, the
+    machine was starved) sees the host vanish, and zenoh reconnects it, token, subscriptions and
+    all, well within that; the host then admits it again."""
 
     recv_timeout_s = None
 
@@ -62,16 +68,24 @@ class BundleLink(RobotLink):
         self.malformed = 0
         self.rx = None
         self._tx_topic = topics.robot_tx(robot_id)
+        self._lost: threading.Timer | None = None
+        self.host_losses = 0
 
     def open(self, on_stop: StopCallback) -> None:
         self._on_stop = on_stop
         self.rx = self.bus.subscribe(topics.robot_rx(self.robot_id), FIFO, depth=64)
 
-        def on_host(_topic: str, alive: bool) -> None:
+        def on_host(_topic: str, alive: bool) -> None:      # on the bus's thread, one at a time
+            lost, self._lost = self._lost, None
+            if lost is not None:
+                lost.cancel()
             if alive:
                 self.host_seen.set()
             else:
-                on_stop("host disappeared")
+                self.host_losses += 1
+                self._lost = threading.Timer(HOST_LOST_GRACE_S, on_stop, ("host disappeared",))
+                self._lost.daemon = True
+                self._lost.start()
         self.bus.watch_tokens(topics.HOST_ALIVE, on_host)
         self.bus.declare_token(topics.robot_alive(self.robot_id))   # last: the host may start at once
 
@@ -110,6 +124,8 @@ class BundleLink(RobotLink):
             self.rx.wake()
 
     def close(self) -> None:
+        if self._lost is not None:
+            self._lost.cancel()
         self.bus.close()
 
 

@@ -28,7 +28,16 @@ import zenoh
 
 from .base import LATEST, Bus, Subscription, TokenCallback
 
-DEFAULT_LEASE_MS = 1000
+DEFAULT_LEASE_MS = 1000       # real time: a robot silent this long (hung, cut off) is dropped
+LOCKSTEP_LEASE_MS = 10_000    # lockstep: the clock waits for robots anyway (deadline misses catch
+                              # a hang); a long lease keeps a starved machine or a scheduled hang
+                              # from dropping sessions. A process that dies closes its socket:
+                              # that is seen at once whatever the lease.
+
+
+def lease_ms_for(clock: str) -> int:
+    """The zenoh lease a run on ``clock`` uses (router and robots alike)."""
+    return LOCKSTEP_LEASE_MS if clock == "lockstep" else DEFAULT_LEASE_MS
 _LOCAL = zenoh.Locality.SESSION_LOCAL
 
 
@@ -190,6 +199,7 @@ class ZenohBus(Bus):
         super().__init__(run_id)
         self.mode = mode
         self.endpoint = endpoint
+        self.lease_s = lease_ms / 1000.0
         self.session = zenoh.open(make_config(mode, endpoint, lease_ms))
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.alarm = _Alarm()

@@ -87,7 +87,9 @@ def open_link(args: argparse.Namespace):
     if args.bus == "zenoh":
         from bus import open_bus
         from bus.robot_link import BundleLink
-        return BundleLink(open_bus("zenoh", args.run_id, mode="client", endpoint=args.connect), args.robot_id)
+        from bus.zenoh_bus import lease_ms_for
+        return BundleLink(open_bus("zenoh", args.run_id, mode="client", endpoint=args.connect,
+                                   lease_ms=lease_ms_for(args.clock)), args.robot_id)
     import logging
 
     import can

@@ -11,7 +11,8 @@ Two clocks, one loop body:
     overrun, counted and reported in TICK_DONE.
 
 The runtime stops on SIGTERM/SIGINT, on the host's END message, and when the host's liveliness
-token disappears (hostsim died), and always closes the bus session (an open zenoh callback
+token has been gone for a few seconds (hostsim died; a shorter loss is this robot's own session
+being dropped and re-established, after which it carries on), and always closes the bus session (an open zenoh callback
 subscriber would hang the interpreter at exit). Standard library only.
 """
 from __future__ import annotations

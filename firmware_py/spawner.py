@@ -9,9 +9,10 @@ pid, zenoh session and memory, killed by a signal like any other), which runs ex
 shared with its siblings. Nothing here opens a session or starts a thread before forking.
 
 Protocol, one JSON object a line:
-  stdin   {"id": K, "argv": [...firmware arguments...], "log": "path", "nice": 0}   start robot K
+  stdin   {"id": K, "argv": [...firmware arguments...], "log": "path", "nice": 0, "append": false}
+                                       start robot K (its output to log, appended to it if asked)
   stdout  {"id": K, "pid": P}          started (or {"id": K, "error": "..."})
-          {"id": K, "exit": CODE}      it exited: CODE as subprocess reports it (-N: signal N)
+          {"id": K, "pid": P, "exit": CODE}   it exited: CODE as subprocess reports it (-N: signal N)
 End of stdin: the spawner waits for its robots to exit, reports them, and exits. It dies with the
 launcher (``--die-with-parent``), and each robot dies with the spawner (PR_SET_PDEATHSIG), so
 no robot outlives a run however it ends.
@@ -57,7 +58,7 @@ def _child(req: dict, spawner_pid: int) -> None:
         signal.set_wakeup_fd(-1)
         for sig in (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT, signal.SIGPIPE):
             signal.signal(sig, signal.SIG_DFL)
-        log = os.open(req["log"], os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        log = os.open(req["log"], os.O_WRONLY | os.O_CREAT | (os.O_APPEND if req.get("append") else os.O_TRUNC), 0o644)
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         os.dup2(log, 1)
@@ -115,7 +116,7 @@ def serve(stdin, stdout) -> int:
                 return
             rid = children.pop(pid, None)
             if rid is not None:
-                say({"id": rid, "exit": os.waitstatus_to_exitcode(status)})
+                say({"id": rid, "pid": pid, "exit": os.waitstatus_to_exitcode(status)})
 
     while open_in or children:
         for key, _ in sel.select(None if open_in or children else 0):

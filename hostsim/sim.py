@@ -126,6 +126,7 @@ class Simulator:
         self.last: TickReadings | None = None       # the last sense's readings, for observers
         self.counters = Counters()
         self.robot_overruns = np.zeros(n, dtype=np.int64)   # as each robot's last TICK_DONE reported
+        self.overruns_banked = np.zeros(n, dtype=np.int64)  # earlier processes' counts (restarted robots)
         self.telemetry = np.full((n, 0), np.nan)   # latest value of each app telemetry channel (set_telemetry)
         self._last_heartbeat_s = -np.inf
 
@@ -278,6 +279,8 @@ class Simulator:
                 if msg.index < self.telemetry.shape[1]:
                     self.telemetry[i, msg.index] = msg.value
             elif isinstance(msg, m.TickDone):
+                if msg.overruns < self.robot_overruns[i]:     # a fresh process counts from 0 again
+                    self.overruns_banked[i] += self.robot_overruns[i]
                 self.robot_overruns[i] = msg.overruns     # the firmware's own count so far
             else:
                 self.counters.malformed += 1   # decodable, but not a frame a robot sends
@@ -392,3 +395,9 @@ class Simulator:
         """Robot i's firmware died: it no longer senses or is sensed; its body stays, and its
         wheels stop when the motor watchdog expires."""
         self.alive[i] = False
+
+    def revive(self, i: int) -> None:
+        """Robot i's firmware is back (a fresh process, or a hung one that resumed): it senses and
+        is sensed again from the next tick. A radio packet it was half-way through sending is lost."""
+        self.alive[i] = True
+        self._tx_reassembly.forget(i)

@@ -41,6 +41,7 @@ class HostTransport:
 class BundleTransport(HostTransport):
     def __init__(self, bus: Bus) -> None:
         self.bus = bus
+        self.lease_s = getattr(bus, "lease_s", None)   # a silent robot is dropped after this long
         self.sub = None
         self.n = 0
         self.bad_topics = 0

@@ -114,7 +114,7 @@ def joined_robot(bus):
 
 
 @pytest.mark.parametrize("how", ["sigterm", "sigint", "host-closes", "end-of-run"])
-def test_firmware_exits_within_2s(how):
+def test_firmware_exits_promptly(how):
     endpoint, run_id = free_tcp_endpoint(), "x" + str(time.monotonic_ns())
     bus = ZenohBus(run_id, mode="router", endpoint=endpoint)
     try:
@@ -132,7 +132,8 @@ def test_firmware_exits_within_2s(how):
         else:
             bus.close()
         out, _ = p.communicate(timeout=10)
-        assert time.monotonic() - t0 < 2.0, out
+        from bus.robot_link import HOST_LOST_GRACE_S       # a host gone without a word: waited for
+        assert time.monotonic() - t0 < 2.0 + (HOST_LOST_GRACE_S if how == "host-closes" else 0.0), out
         assert p.returncode == 0, out
         assert "stopped" in out
     finally:
@@ -159,7 +160,8 @@ def test_firmware_exits_when_the_host_process_is_killed(tmp_path):
         host.kill()
         t0 = time.monotonic()
         out, _ = p.communicate(timeout=15)
-        assert time.monotonic() - t0 < 2.0, out
+        from bus.robot_link import HOST_LOST_GRACE_S       # it waits that long for the host to return
+        assert HOST_LOST_GRACE_S <= time.monotonic() - t0 < HOST_LOST_GRACE_S + 2.0, out
         assert "host disappeared" in out
     finally:
         host.kill()

@@ -31,7 +31,7 @@ from pathlib import Path
 
 from bus import topics
 from bus.robot_link import END_OF_RUN_BUNDLE
-from bus.zenoh_bus import ZenohBus, free_tcp_endpoint
+from bus.zenoh_bus import ZenohBus, free_tcp_endpoint, lease_ms_for
 from hostsim.transport import BundleTransport
 
 # (scenario, simulated seconds measured): the issue's three, the seeds' swarm sizes.
@@ -67,7 +67,7 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
     run_id = "b" + secrets.token_hex(5)
     endpoint = free_tcp_endpoint()
     payload = _bundle_of(rx_bytes if rx_bytes is not None else 11 * (n - 1) + 60)
-    with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
+    with ZenohBus(run_id, mode="router", endpoint=endpoint, lease_ms=lease_ms_for("lockstep")) as bus:
         joined = set()
         transport = BundleTransport(bus)
         transport.start(n, lambda rid, alive: alive and joined.add(rid))

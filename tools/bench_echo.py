@@ -14,6 +14,7 @@ import sys
 
 from bus import FIFO, open_bus, topics
 from bus import messages as m
+from bus.zenoh_bus import lease_ms_for
 from bus.frames import pack
 from bus.robot_link import END_OF_RUN_BUNDLE
 
@@ -28,7 +29,7 @@ def main() -> int:
     p.add_argument("--connect", required=True)
     a = p.parse_args()
     stop = []
-    with open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect) as bus:
+    with open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect, lease_ms=lease_ms_for("lockstep")) as bus:
         rx = bus.subscribe(topics.robot_rx(a.robot_id), FIFO, depth=64)
         signal.signal(signal.SIGTERM, lambda *_: (stop.append(1), rx.wake()))
         bus.declare_token(topics.robot_alive(a.robot_id))

@@ -9,7 +9,8 @@
   shoal sweep SCENARIO --param KEY=V1,V2 [--param ...] [--seeds 5] [--jobs J] [--out DIR]
   shoal bench [SECTION ...] [--json]   lockstep against the transport floor, real time, CAN, start-up
 
-Exit status: 0 the run completed; 1 it completed but a robot process died or failed;
+Exit status: 0 the run completed; 1 it completed but a robot process failed or a robot was lost
+(died unscheduled, whether or not it came back; scheduled reboots and hangs are not failures);
 2 bad input (nothing was started); 3 a real-time run that did not keep real time (the host
 fell behind the wall clock or robots overran: metrics.json's "realtime" says how far and how
 long); 130 interrupted (the results so far are written).
@@ -96,6 +97,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--external", type=int, action="append", default=[], metavar="K",
                    help="do not spawn robot K: wait for a firmware you start (the command is printed)")
+    p.add_argument("--restart", choices=["no", "on-failure"],
+                   help="run.restart: start a robot process again when it exits on its own")
     g = p.add_argument_group("radio impairments (faults.radio.*)")
     g.add_argument("--delay", type=duration_ms, help="fixed radio delay, e.g. 200ms or 0.2s")
     g.add_argument("--jitter", type=duration_ms, help="radio delay jitter (uniform +-), e.g. 20ms")
@@ -105,7 +108,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_run(args: argparse.Namespace, scenario: str) -> int:
     cli = {"run.robots": args.robots, "run.clock": args.clock, "run.duration_s": args.duration,
-           "run.seed": args.seed, "run.bus": args.bus, "faults.radio.delay_ms": args.delay,
+           "run.seed": args.seed, "run.bus": args.bus, "run.restart": args.restart, "faults.radio.delay_ms": args.delay,
            "faults.radio.jitter_ms": args.jitter, "faults.radio.loss": args.loss, **burst_fields(args.burst)}
     try:
         sc = load_scenario(scenario, args.overrides, cli)
@@ -136,7 +139,7 @@ def cmd_run(args: argparse.Namespace, scenario: str) -> int:
         print("\n".join("    " + line for line in r.tail().splitlines()), file=sys.stderr)
     if outcome.result.interrupted:
         return EXIT_INTERRUPTED
-    if outcome.failed or outcome.result.died:
+    if outcome.failed or any(d["cause"] == "lost" for d in outcome.metrics["robots_died"]):
         return EXIT_ROBOT_FAILED
     rt = outcome.metrics.get("realtime")
     return EXIT_REALTIME_NOT_KEPT if rt and not rt["kept"] else EXIT_OK

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from bus import topics
-from bus.zenoh_bus import ZenohBus, free_tcp_endpoint
+from bus.zenoh_bus import ZenohBus, free_tcp_endpoint, lease_ms_for
 from hostsim.host import Host, HostResult
+from hostsim.processes import RestartPolicy
 from hostsim.transport import BundleTransport, CanTransport, channel_name
 from hostsim.sensors import ProximityRing, RangeBearingSensor
 from hostsim.faults import FaultPlan, radio_partitions
@@ -55,6 +56,7 @@ class RobotProcess:
     proc: ForkedProcess          # subprocess.Popen's interface
     log_path: Path
     returncode: int | None = None
+    ended_by: str = ""           # the host ended it on purpose (a scheduled reboot): not a failure
 
     def tail(self, lines: int = TAIL_LINES) -> str:
         try:
@@ -182,6 +184,52 @@ def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path, spawne
     return robots
 
 
+class Supervisor:
+    """The host's hands on the robot processes the launcher started (hostsim.processes'
+    ``RobotControl``): kill, start again, stop, resume. Every process a robot has had is kept in
+    ``robots`` (in start order), so the end of the run reaps them all and reports each."""
+
+    def __init__(self, sc: Scenario, run_id: str, endpoint: str, log_dir: Path, spawner: Spawner,
+                 robots: list[RobotProcess]) -> None:
+        self.sc, self.run_id, self.endpoint, self.log_dir, self.spawner = sc, run_id, endpoint, log_dir, spawner
+        self.robots = robots
+        self.current: dict[int, RobotProcess] = {r.robot_id: r for r in robots}
+        self.nice = ROBOT_NICE if sc.run.clock == "realtime" else 0
+
+    def managed(self, rid: int) -> bool:
+        return rid in self.current
+
+    def kill(self, rid: int) -> None:
+        r = self.current[rid]
+        if r.proc.poll() is None:
+            r.ended_by = "killed by the host (reboot)"
+            r.proc.kill()                          # a stopped (hung) process dies as well
+        r.returncode = r.proc.wait(10.0)
+
+    def start(self, rid: int) -> None:
+        old = self.current[rid]
+        if old.proc.poll() is None:              # never two processes for one robot
+            self.kill(rid)
+        argv = firmware_command(self.sc, rid, self.run_id, self.endpoint, managed=False)[3:]
+        with open(old.log_path, "a") as f:
+            f.write(f"--- robot {rid}: a new process ---\n")
+        r = RobotProcess(rid, self.spawner.spawn(rid, argv, old.log_path, self.nice, append=True), old.log_path)
+        self.robots.append(r)
+        self.current[rid] = r
+
+    def stop(self, rid: int) -> None:
+        self.current[rid].proc.send_signal(signal.SIGSTOP)
+
+    def resume(self, rid: int) -> None:
+        self.current[rid].proc.send_signal(signal.SIGCONT)
+
+    def exit_status(self, rid: int, wait_s: float) -> int | None:
+        try:
+            return self.current[rid].proc.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            return None
+
+
 def start_spawner(sc: Scenario) -> Spawner:
     """The process robots are forked from, with the firmware (and python-can on CAN) loaded."""
     precompile_firmware()
@@ -190,6 +238,9 @@ def start_spawner(sc: Scenario) -> Spawner:
 
 def reap(robots: list[RobotProcess], grace_s: float | None = None) -> None:
     """Wait for robots to exit by themselves, then terminate, then kill what is left."""
+    for r in robots:                  # a hung robot cannot hear the end of the run
+        if r.proc.poll() is None:
+            r.proc.send_signal(signal.SIGCONT)
     if grace_s is None:
         grace_s = EXIT_GRACE_S + EXIT_GRACE_PER_ROBOT_S * len(robots)
     for sig, wait_s in ((None, grace_s), (signal.SIGTERM, 1.0), (signal.SIGKILL, 1.0)):
@@ -223,7 +274,7 @@ def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, e
     robot, captured to ``out_dir/can/robotK.log`` with ``record_can``)."""
     if sc.run.bus == "zenoh":
         endpoint = free_tcp_endpoint()
-        with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
+        with ZenohBus(run_id, mode="router", endpoint=endpoint, lease_ms=lease_ms_for(sc.run.clock)) as bus:
             bus.declare_token(topics.HOST_ALIVE)
             transport = BundleTransport(bus)
             yield transport, endpoint
@@ -298,7 +349,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
             host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
                         clock=sc.run.clock, deadline_s=sc.run.deadline_s, join_timeout_s=join_timeout,
                         realtime_tolerance_s=sc.run.realtime_tolerance_s, progress=progress, log=log,
-                        on_tick=observe)
+                        on_tick=observe, process_events=sc.faults.events,
+                        restart=RestartPolicy(sc.run.restart, sc.run.restart_backoff_s, sc.run.restart_limit))
             host.listen()                           # before anything can connect and say hello
             for k in sorted(external):
                 log(f"waiting for external robot {k}; start it with:\n  "
@@ -311,6 +363,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                 t_spawn = time.monotonic()
                 spawner = start_spawner(sc)
                 robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", spawner, external)
+                host.control = Supervisor(sc, run_id, endpoint, out_dir / "logs", spawner, robots)
                 result = host.run(on_joined=joined, since=t_spawn)
             except KeyboardInterrupt:
                 result = host.partial_result(interrupted=True)
@@ -329,7 +382,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
         watch.stop_live()
     result.extra["total_wall_s"] = time.monotonic() - wall0
     result.extra.update(extra)
-    failed = [r for r in robots if r.returncode not in (0,)]
+    failed = [r for r in robots if r.returncode not in (0,) and not r.ended_by]
     telemetry = telemetry_names(sc)
     metrics, series = res.compute_metrics(sc, sim, result, failed, telemetry)
     res.write_results(out_dir, sc, result, metrics, series, sim, telemetry)

@@ -57,7 +57,7 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
              threshold: float | None = CONVERGED_E_D, body_radius_m: float = 0.18,
              obstacle_offsets: np.ndarray | None = None, goals: Sequence[np.ndarray] = (),
              secondary: Mapping[str, np.ndarray] | None = None, lattice_d_u: float | None = None,
-             dpi: int = 110) -> Path:
+             outages: Sequence[tuple[int, float, float | None, str]] = (), dpi: int = 110) -> Path:
     """Write a PNG: left, the trajectories; right, the series over time. Returns the path.
 
     t (T,) s; poses (T, N, 3) [x m, y m, theta rad]; obstacles as scenario dicts
@@ -70,6 +70,8 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
     (T, 2) or (2,) position track per goal beacon, drawn as a star (and its path if it moves).
     lattice_d_u (m): add a third panel, the lattice at the end, zoomed on the robots, with the
     links shorter than 1.3 d_u (green within 10 % of d_u, orange otherwise: lattice_quality).
+    outages: (robot, down at s, back at s or None, cause) for every robot that went down (died,
+    rebooted, hung): a shaded band on the series axis, a square where it was on the left.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -91,6 +93,8 @@ def plot_run(path: str | Path, t: np.ndarray, poses: np.ndarray, *,
         _draw_lattice(axes[1], t, poses, float(lattice_d_u), body_radius_m, obstacles, arena,
                       obstacle_offsets, goals)
     _draw_series(right, t, series or {}, threshold, secondary or {})
+    if outages:
+        _draw_outages(left, right, t, poses, outages)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -167,6 +171,21 @@ def _draw_trajectories(ax, poses: np.ndarray, edges: Sequence[tuple[int, int]],
     ax.set_ylabel("y [m]")
     ax.set_title("trajectories (x start, circle final pose)")
     ax.grid(True, lw=0.3)
+
+
+def _draw_outages(left, right, t: np.ndarray, poses: np.ndarray,
+                  outages: Sequence[tuple[int, float, float | None, str]]) -> None:
+    """Each robot's time down as a band over the metrics (labelled at its start), and where it
+    was when it went down as a square on the trajectories."""
+    end = float(t[-1]) if len(t) else 0.0
+    for k, (rid, t1, t2, cause) in enumerate(outages):
+        right.axvspan(t1, end if t2 is None else t2, color="0.85", alpha=0.6, lw=0, zorder=0)
+        right.annotate(f"{rid}: {cause}", (t1, 1.0), xycoords=("data", "axes fraction"),
+                       xytext=(2, -10 - 9 * (k % 4)), textcoords="offset points", fontsize=7, color="0.3")
+        if len(t) and poses.ndim == 3:
+            at = min(int(np.searchsorted(t, t1)), len(t) - 1)
+            x, y = poses[at, rid, 0], poses[at, rid, 1]
+            left.plot(x, y, "s", mfc="none", mec=f"C{rid % 10}", ms=9, mew=1.5, zorder=6)
 
 
 def _draw_lattice(ax, t, poses, d_u, body_radius_m, obstacles, arena, offsets, goals) -> None:

@@ -113,13 +113,16 @@ def realtime_report(result, robots: int) -> dict | None:
     if rt is None:
         return None
     ticks = result.ticks * max(1, len(result.joined))
-    overruns = int(result.robot_overruns.sum()) if result.robot_overruns is not None else 0
+    total = int(result.robot_overruns.sum()) if result.robot_overruns is not None else 0
+    injected = int(result.overruns_injected.sum()) if getattr(result, "overruns_injected", None) is not None else 0
+    overruns = total - injected           # the ticks a scheduled hang made a robot skip are the fault's
     fraction = overruns / ticks if ticks else 0.0
     return {"kept": bool(result.host_lag_events == 0 and rt.lag_max_s <= rt.tolerance_s
                          and fraction <= MAX_OVERRUN_FRACTION),
             "tolerance_s": rt.tolerance_s, "lag_max_s": rt.lag_max_s, "behind_s": rt.behind_s,
             "slipped_s": rt.slipped_s, "lag_events": result.host_lag_events,
-            "robot_overruns": overruns, "robot_ticks": ticks, "overrun_fraction": fraction}
+            "robot_overruns": overruns, "robot_ticks": ticks, "overrun_fraction": fraction,
+            "robot_overruns_injected": injected}
 
 
 def compute_metrics(sc: Scenario, sim, result, failed,
@@ -158,7 +161,10 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         "robots_join_s": result.extra.get("join_s"),     # first robot spawned until the last one joined
         "robots_exit_s": result.extra.get("exit_s"),     # end of run until the last robot process exited
         "robots_joined": len(result.joined),
-        "robots_died": [{"robot": r, "t_s": ts} for r, ts in result.died],
+        "robots_died": list(result.deaths) if result.deaths else [{"robot": r, "t_s": ts, "cause": "lost"}
+                                                                   for r, ts in result.died],
+        "robots_rejoined": [{"robot": r, "t_s": ts} for r, ts in result.rejoined],
+        "downtime_s": result.downtime_s.tolist() if result.downtime_s is not None else None,
         "robots_failed": [{"robot": r.robot_id, "returncode": r.returncode} for r in failed],
         "trajectory_sha256": mt.trajectory_sha256(t, poses),
         "endpoints": result.extra.get("endpoint"),       # where tools could attach while it ran
@@ -206,9 +212,13 @@ def write_trajectory(out_dir: Path, t: np.ndarray, poses: np.ndarray) -> None:
                 w.writerow([repr(float(t[k])), i, repr(float(x)), repr(float(y)), repr(float(th))])
 
 
-def write_events(out_dir: Path, sim) -> None:
-    """events.jsonl: every injected fault switching on or off (and the radio windows scheduled)."""
-    events = sorted(sim.faults.events, key=lambda e: e["t_s"]) if sim.faults is not None else []
+def write_events(out_dir: Path, sim, result=None) -> None:
+    """events.jsonl: every injected fault switching on or off (and the radio windows scheduled),
+    and every robot going down (cause: lost, reboot, hang) and coming back, with what the host
+    did to its process (kill, start, stop, resume, and exits it judged)."""
+    events = list(sim.faults.events) if sim.faults is not None else []
+    events += list(getattr(result, "events", None) or [])
+    events.sort(key=lambda e: e["t_s"])          # stable: at one instant, in the order they happened
     with open(out_dir / "events.jsonl", "w") as f:
         for ev in events:
             f.write(json.dumps(_clean(ev)) + "\n")
@@ -229,7 +239,7 @@ def write_results(out_dir: Path, sc: Scenario, result, metrics: dict, series: di
     if telemetry and "telemetry" in result.extra:
         write_telemetry(out_dir, result.t, result.extra["telemetry"], telemetry)
     if sim is not None:
-        write_events(out_dir, sim)
+        write_events(out_dir, sim, result)
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     form = formation_of(sc)
     edges = form[0] if form is not None else ()
@@ -251,7 +261,19 @@ def write_results(out_dir: Path, sc: Scenario, result, metrics: dict, series: di
                  edges=edges, series=plotted, title=f"{sc.name}: {sc.run.robots} robots, {sc.app.name}",
                  threshold=0.05 if E_D_SERIES in plotted else None, obstacle_offsets=offsets,
                  goals=goal_tracks(sim, result.t) if sim is not None else (),
-                 secondary=_secondary(series), lattice_d_u=lattice)
+                 secondary=_secondary(series), lattice_d_u=lattice, outages=outages(result))
+
+
+def outages(result) -> list[tuple[int, float, float | None, str]]:
+    """(robot, down at, back at or None, cause) for every time a robot went down."""
+    out = []
+    back = list(getattr(result, "rejoined", None) or [])
+    for d in getattr(result, "deaths", None) or [{"robot": r, "t_s": ts, "cause": "lost"} for r, ts in result.died]:
+        up = next((b for b in back if b[0] == d["robot"] and b[1] >= d["t_s"]), None)
+        if up is not None:
+            back.remove(up)
+        out.append((d["robot"], d["t_s"], None if up is None else up[1], d["cause"]))
+    return out
 
 
 def _secondary(series: dict[str, np.ndarray]) -> dict[str, np.ndarray] | None:
@@ -297,6 +319,8 @@ def _fmt(x, spec: str = ".3f", unit: str = "") -> str:
 def realtime_line(rt: dict) -> str:
     """The summary's verdict on a real-time run."""
     over = f"robot overruns {rt['robot_overruns']} of {rt['robot_ticks']} ticks ({100 * rt['overrun_fraction']:.2f} %)"
+    if rt.get("robot_overruns_injected"):
+        over += f", and {rt['robot_overruns_injected']} ticks skipped in injected hangs"
     if rt["kept"]:
         return f"kept (lag at most {1000 * rt['lag_max_s']:.0f} ms; {over})"
     why = [f"lag up to {rt['lag_max_s']:.2f} s (tolerance {rt['tolerance_s']:g} s)",
@@ -322,6 +346,18 @@ def endpoints_line(ep: dict) -> str:
     if "can_hub" in ep:
         return f"CAN hub socketcand {ep['can_hub']} (channels robot0..), run id {ep['run_id']}"
     return f"zenoh router {ep['zenoh_router']} (keys shoal/{ep['run_id']}/**)"
+
+
+def robots_line(m: dict) -> str:
+    """How many joined, died (and of what), came back, exited with an error."""
+    died = m["robots_died"]
+    causes: dict[str, int] = {}
+    for d in died:
+        causes[d.get("cause", "lost")] = causes.get(d.get("cause", "lost"), 0) + 1
+    how = f" ({', '.join(f'{k} {v}' for k, v in sorted(causes.items()))})" if died else ""
+    back = m.get("robots_rejoined") or []
+    return (f"{m['robots_joined']} joined, {len(died)} went down{how}, {len(back)} came back, "
+            f"{len(m['robots_failed'])} exited with an error")
 
 
 def summary(metrics: dict, out_dir: Path) -> str:
@@ -358,7 +394,7 @@ def summary(metrics: dict, out_dir: Path) -> str:
         ("collisions", str(m["collisions"])),
         *([("real time", realtime_line(m["realtime"]))] if m.get("realtime") else [("deadline misses", str(m["deadline_misses"]))]),
         ("radio messages", f"sent {m['messages']['sent']}, delivered {m['messages']['delivered']}, dropped {m['messages']['dropped']}"),
-        ("robots", f"{m['robots_joined']} joined, {len(m['robots_died'])} died, {len(m['robots_failed'])} exited with an error"),
+        ("robots", robots_line(m)),
         ("trajectory sha256", m["trajectory_sha256"][:16] + "…"),
         *([("endpoints", endpoints_line(m["endpoints"]))] if m.get("endpoints") else []),
         ("results", str(out_dir)),

@@ -63,6 +63,9 @@ class RunConfig:
     deadline_s: float = 2.0         # lockstep: wall-clock wait for a robot before a deadline miss
     join_timeout_s: float = 30.0    # wall-clock wait for all robot processes to join
     realtime_tolerance_s: float = 0.1   # realtime: the most the simulation may lag the wall clock
+    restart: str = "no"             # "no" | "on-failure": restart a robot process that dies on its own
+    restart_backoff_s: float = 1.0  # on-failure: sim time before the first restart, doubled each time
+    restart_limit: int = 3          # on-failure: restarts per robot at most
 
     @property
     def physics_per_control(self) -> int:
@@ -543,7 +546,8 @@ _RUN_CHECKS: dict[str, Check] = {
     "robots": _int(1, 1000), "duration_s": _float(gt=0), "clock": _choice("lockstep", "realtime"),
     "seed": _int(0), "bus": _choice("zenoh", "can"), "control_hz": _float(gt=0),
     "physics_hz": _float(gt=0), "deadline_s": _float(gt=0), "join_timeout_s": _float(gt=0),
-    "realtime_tolerance_s": _float(gt=0),
+    "realtime_tolerance_s": _float(gt=0), "restart": _choice("no", "on-failure"),
+    "restart_backoff_s": _float(ge=0), "restart_limit": _int(0, 1000),
 }
 _START_CHECKS: dict[str, Check] = {
     "mode": _choice("random", "poses", "circle", "grid"), "area": _box,
@@ -618,7 +622,7 @@ _LINK_CHECKS: dict[str, Check] = {
 }
 
 
-_EVENT_COMMON = {"kind": _choice("motor", "encoder", "rab", "partition", "blackout", "host"),
+_EVENT_COMMON = {"kind": _choice("motor", "encoder", "rab", "partition", "blackout", "host", "reboot", "hang"),
                  "at_s": _float(ge=0), "until_s": _float(ge=0), "robots": _list}
 _EVENT_KEYS: dict[str, dict[str, Check]] = {
     "motor": {"wheel": _choice("left", "right", "both"), "mode": _choice("stuck", "dead", "gain"),
@@ -630,6 +634,8 @@ _EVENT_KEYS: dict[str, dict[str, Check]] = {
     "partition": {"group": _list, "versus": _list},
     "blackout": {},
     "host": {"mode": _choice("stall"), "stall_ms": _float(ge=0)},
+    "reboot": {"down_s": _float(ge=0)},
+    "hang": {},
 }
 _EVENT_REQUIRED = {("motor", "gain"): "gain", ("encoder", "drift"): "drift_counts_per_s",
                    ("rab", "blind"): "sector_rad", ("rab", "stale"): "latency_s", ("host", "stall"): "stall_ms"}
@@ -657,6 +663,12 @@ def _event(ctx: _Ctx, raw: object, path: str, n: int) -> dict:
     need = _EVENT_REQUIRED.get((kind, ev.get("mode")))
     if need and need not in ev:
         raise ctx.error(f"{path}.{need}", f"{path}.{need} is required for {kind} mode {ev['mode']!r}")
+    if kind == "reboot" and "down_s" not in ev:
+        raise ctx.error(f"{path}.down_s", f"{path}.down_s is required for a reboot (how long the robot stays off, s)")
+    if kind == "reboot" and "until_s" in ev:
+        raise ctx.error(f"{path}.until_s", f"{path}.until_s: a reboot lasts down_s, it has no until_s")
+    if kind == "hang" and "until_s" not in ev:
+        raise ctx.error(f"{path}.until_s", f"{path}.until_s is required for a hang (when the process resumes, s)")
     if kind == "partition" and "group" not in ev:
         raise ctx.error(f"{path}.group", f"{path}.group is required for a partition")
     if ev.get("until_s", math.inf) <= ev["at_s"]:

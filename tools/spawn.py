@@ -66,8 +66,8 @@ class Spawner:
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, close_fds=False)
         self._lock = threading.Lock()
         self._started: dict[int, list] = {}      # robot id -> [event, pid or error]
-        self._procs: dict[int, ForkedProcess] = {}
-        self._early_exits: dict[int, int] = {}
+        self._procs: dict[int, ForkedProcess] = {}   # pid -> its process (a robot id may have had several)
+        self._early_exits: dict[int, int] = {}        # pid -> exit code reported before spawn() returned
         self._reader = threading.Thread(target=self._read, name="shoal-spawner", daemon=True)
         self._reader.start()
 
@@ -80,11 +80,12 @@ class Spawner:
             rid = msg.get("id")
             with self._lock:
                 if "exit" in msg:
-                    proc = self._procs.get(rid)
+                    pid = msg.get("pid")
+                    proc = self._procs.get(pid)
                     if proc is not None:
                         proc._exited(int(msg["exit"]))
                     else:
-                        self._early_exits[rid] = int(msg["exit"])
+                        self._early_exits[pid] = int(msg["exit"])
                 elif rid in self._started:
                     waiter = self._started[rid]
                     waiter[1] = msg.get("pid", msg.get("error", "no pid"))
@@ -97,12 +98,13 @@ class Spawner:
                 waiter[0].set()
 
     def spawn(self, robot_id: int, argv: list[str], log: Path, nice: int = 0,
-              timeout_s: float = 30.0) -> ForkedProcess:
-        """Start robot ``robot_id`` running ``python -m firmware_py ARGV``, its output to ``log``."""
+              timeout_s: float = 30.0, append: bool = False) -> ForkedProcess:
+        """Start robot ``robot_id`` running ``python -m firmware_py ARGV``, its output to ``log``
+        (after what ``log`` holds, with ``append``)."""
         waiter = [threading.Event(), None]
         with self._lock:
             self._started[robot_id] = waiter
-        req = {"id": robot_id, "argv": list(argv), "log": str(log), "nice": int(nice)}
+        req = {"id": robot_id, "argv": list(argv), "log": str(log), "nice": int(nice), "append": bool(append)}
         try:
             self.proc.stdin.write((json.dumps(req) + "\n").encode())
             self.proc.stdin.flush()
@@ -113,9 +115,9 @@ class Spawner:
         proc = ForkedProcess(self, waiter[1])
         with self._lock:
             del self._started[robot_id]
-            self._procs[robot_id] = proc
-            if robot_id in self._early_exits:
-                proc._exited(self._early_exits.pop(robot_id))
+            self._procs[proc.pid] = proc
+            if proc.pid in self._early_exits:
+                proc._exited(self._early_exits.pop(proc.pid))
         return proc
 
     def close(self, timeout_s: float = 10.0) -> None:
