@@ -198,11 +198,11 @@ class Host:
                 del self._suspects[rid]
                 self._judge(rid, status)
 
-    def _judge(self, rid: int, status: int | None) -> None:
+    def _judge(self, rid: int, status: int | None, cause: str = "failure") -> None:
         if status is None:
             return
         delay = self.restart.delay_s(self._restarts[rid])
-        self._event("exit", rid, "failure", status=status)
+        self._event("exit", rid, cause, status=status)
         if delay is None:
             self.log(f"robot {rid}'s process exited (status {status}); not restarted "
                      f"({self._restarts[rid]} restarts of {self.restart.limit} allowed)")
@@ -241,16 +241,25 @@ class Host:
             time.sleep(0.005)
 
     def _do_kill(self, rid: int, cause: str) -> None:
+        """reboot: killed, held down until its scheduled start. kill: killed; what comes next is
+        run.restart's (as for a process that died by itself, but it is no failure of its own)."""
+        if cause == "kill" and rid in self._held:
+            return                               # already down (rebooting, hung, restarting)
         self._held[rid] = cause
         self._restart_at.pop(rid, None)
         self._stopped_at.pop(rid, None)
-        self.control.kill(rid)
+        status = self.control.kill(rid)
         self._event("kill", rid, cause)
         if self.clock == "lockstep":
             self._await(rid, False, 10.0)        # its liveliness gone before a new process can say hello
+        self._handle_deaths()                    # (news of it: expected)
         if self.sim.alive[rid]:
             self._take_down(rid, cause)
             self.log(f"robot {rid} killed at t = {self.sim.t_s:.2f} s ({cause})")
+        if cause == "kill":
+            del self._held[rid]
+            if self.restart.mode != "no":
+                self._judge(rid, status, cause)
 
     def _do_start(self, rid: int, cause: str) -> None:
         self._start(rid, cause)

@@ -9,6 +9,8 @@ launcher's spawner, started by hand, a board on a bench). The launcher hands it 
           started down_s later; its firmware starts from scratch.
   hang    at at_s the process is stopped (SIGSTOP: a driver stuck in a busy loop), at until_s it
           resumes (SIGCONT) where it was.
+  kill    at at_s the process is killed (SIGKILL, as ``kill -9`` from outside); nothing starts it
+          again but run.restart (a supervisor's job).
   restart run.restart = "on-failure": a managed robot whose process exits on its own (any exit
           status but a clean end of the run) is started again after restart_backoff_s of sim
           time, doubled at each restart of the same robot, at most restart_limit times.
@@ -25,7 +27,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-PROCESS_KINDS = ("reboot", "hang")
+PROCESS_KINDS = ("reboot", "hang", "kill")
 
 
 class RobotControl(Protocol):
@@ -33,8 +35,8 @@ class RobotControl(Protocol):
 
     def managed(self, rid: int) -> bool: ...
 
-    def kill(self, rid: int) -> None:
-        """SIGKILL the robot's process and wait until it is gone."""
+    def kill(self, rid: int) -> int:
+        """SIGKILL the robot's process, wait until it is gone; its exit status."""
 
     def start(self, rid: int) -> None:
         """Start a fresh process for the robot (its old one is gone)."""
@@ -68,6 +70,8 @@ def scheduled_actions(events: list[dict], n: int) -> list[Action]:
         t1 = float(ev["at_s"])
         if ev["kind"] == "reboot":
             t2, down, up = t1 + float(ev["down_s"]), "kill", "start"
+        elif ev["kind"] == "kill":
+            t2, down, up = math.inf, "kill", ""
         else:
             t2, down, up = float(ev.get("until_s", math.inf)), "stop", "resume"
         for rid in robots:

@@ -170,3 +170,34 @@ def test_bad_process_events_are_refused_at_load(event, message):
 def test_bad_restart_values_are_refused_at_load():
     with pytest.raises(ScenarioError, match="run.restart"):
         load_scenario("polygon", ["run.restart=always"])
+
+
+def test_chaos_run_checks_hold_and_a_damaged_folder_is_caught(tmp_path):
+    """``shoal chaos``: 120 s of polygon under seeded kills, hangs, reboots and partitions; the
+    results folder is complete and consistent, nothing is left running, the exit status is 0.
+    Then the same checks on a copy with an event removed and a pose corrupted must fail."""
+    import shutil
+    import numpy as np
+    from tools.chaos import chaos_plan, chaos_scenario, check_results, verify
+    from tools.cli import run_exit_status
+    from tools.launcher import run_scenario
+    assert chaos_plan(8, 120.0, 1) == chaos_plan(8, 120.0, 1) != chaos_plan(8, 120.0, 2)
+    sc, plan = chaos_scenario(load_scenario("polygon", ["run.duration_s=120"]))
+    assert {ev["kind"] for ev in plan} == {"kill", "hang", "reboot", "partition"}
+    o = run_scenario(sc, tmp_path / "o", log=lambda s: None)
+    status = run_exit_status(o)
+    assert status == 0
+    assert verify(o, sc, plan, status) == []
+    assert len(o.metrics["robots_rejoined"]) == len(o.metrics["robots_died"]) >= 4
+    assert o.metrics["shape_error_final"] < 0.05 and o.metrics["collisions"] == 0
+    bad = tmp_path / "bad"
+    shutil.copytree(o.out_dir, bad)
+    lines = (bad / "events.jsonl").read_text().splitlines()
+    (bad / "events.jsonl").write_text("\n".join(l for l in lines if '"event": "stop"' not in l) + "\n")
+    traj = dict(np.load(bad / "trajectory.npz"))
+    traj["poses"][7, 2, 0] = np.nan
+    np.savez(bad / "trajectory.npz", **traj)
+    problems = check_results(bad, plan, 8, 1200, True)
+    assert any("non-finite" in p for p in problems)
+    assert any("lacks the hang" in p for p in problems)
+    assert any("trajectory_sha256" in p for p in problems)

@@ -8,6 +8,8 @@
   shoal list         the built-in scenarios
   shoal sweep SCENARIO --param KEY=V1,V2 [--param ...] [--seeds 5] [--jobs J] [--out DIR]
   shoal bench [SECTION ...] [--json]   lockstep against the transport floor, real time, CAN, start-up
+  shoal chaos [SCENARIO] [run options]   a run (default polygon, 120 s) under seeded kills, hangs,
+                     reboots and partitions; its results checked
 
 Exit status: 0 the run completed; 1 it completed but a robot process failed or a robot was lost
 (died unscheduled, whether or not it came back; scheduled reboots and hangs are not failures);
@@ -106,7 +108,17 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--burst", metavar="P,R", help="Gilbert-Elliott bursts: P good->bad, R bad->good")
 
 
-def cmd_run(args: argparse.Namespace, scenario: str) -> int:
+def run_exit_status(outcome) -> int:
+    """The exit status of a finished run (the module docstring's table)."""
+    if outcome.result.interrupted:
+        return EXIT_INTERRUPTED
+    if outcome.failed or any(d["cause"] == "lost" for d in outcome.metrics["robots_died"]):
+        return EXIT_ROBOT_FAILED
+    rt = outcome.metrics.get("realtime")
+    return EXIT_REALTIME_NOT_KEPT if rt and not rt["kept"] else EXIT_OK
+
+
+def cmd_run(args: argparse.Namespace, scenario: str, chaos: bool = False) -> int:
     cli = {"run.robots": args.robots, "run.clock": args.clock, "run.duration_s": args.duration,
            "run.seed": args.seed, "run.bus": args.bus, "run.restart": args.restart, "faults.radio.delay_ms": args.delay,
            "faults.radio.jitter_ms": args.jitter, "faults.radio.loss": args.loss, **burst_fields(args.burst)}
@@ -117,6 +129,12 @@ def cmd_run(args: argparse.Namespace, scenario: str) -> int:
         return EXIT_BAD_INPUT
     from .launcher import default_out_dir, run_scenario
     from .results import summary
+    if chaos:
+        from .chaos import chaos_scenario
+        sc, plan = chaos_scenario(sc)
+        print(f"shoal: chaos plan, {len(plan)} faults from seed {sc.run.seed}:", file=sys.stderr)
+        for ev in plan:
+            print("  " + ", ".join(f"{k}={v}" for k, v in ev.items()), file=sys.stderr)
     out = args.out or default_out_dir(sc)
     print(f"shoal: running {sc.name} ({sc.run.robots} robots, {sc.run.clock}, {sc.run.duration_s:g} s) -> {out}",
           file=sys.stderr)
@@ -137,12 +155,17 @@ def cmd_run(args: argparse.Namespace, scenario: str) -> int:
     for r in outcome.failed:
         print(f"\nrobot {r.robot_id} exited with status {r.returncode}; last lines of {r.log_path}:", file=sys.stderr)
         print("\n".join("    " + line for line in r.tail().splitlines()), file=sys.stderr)
-    if outcome.result.interrupted:
-        return EXIT_INTERRUPTED
-    if outcome.failed or any(d["cause"] == "lost" for d in outcome.metrics["robots_died"]):
-        return EXIT_ROBOT_FAILED
-    rt = outcome.metrics.get("realtime")
-    return EXIT_REALTIME_NOT_KEPT if rt and not rt["kept"] else EXIT_OK
+    status = run_exit_status(outcome)
+    if chaos:
+        from .chaos import verify
+        bad = verify(outcome, sc, plan, status)
+        for line in bad:
+            print(f"shoal: chaos check failed: {line}", file=sys.stderr)
+        print(f"  chaos checks         {'all held' if not bad else f'{len(bad)} FAILED'} (poses complete, "
+              "every fault in events.jsonl, metrics consistent, no process left, exit status)")
+        if bad:
+            return EXIT_ROBOT_FAILED
+    return status
 
 
 def cmd_view(results: Path) -> int:
@@ -172,6 +195,10 @@ def main(argv: list[str] | None = None) -> int:
     add_run_args(run)
     demo = sub.add_parser("demo", help="run the built-in polygon scenario")
     add_run_args(demo)
+    chaos = sub.add_parser("chaos", help="a run under seeded random kills, hangs, reboots and partitions, then checked")
+    chaos.add_argument("scenario", nargs="?", default="polygon")
+    add_run_args(chaos)
+    chaos.set_defaults(duration=None)
     sub.add_parser("list", help="list the built-in scenarios")
     view = sub.add_parser("view", help="open a run's replay.html in a browser (or print its path)")
     view.add_argument("results", type=Path, help="a results folder (or its replay.html)")
@@ -190,6 +217,10 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args, args.scenario)
         if args.command == "demo":
             return cmd_run(args, "polygon")
+        if args.command == "chaos":
+            if args.duration is None:
+                args.duration = 120.0
+            return cmd_run(args, args.scenario, chaos=True)
         if args.command == "sweep":
             return sweep_mod.run(args)
         if args.command == "view":

@@ -199,12 +199,13 @@ class Supervisor:
     def managed(self, rid: int) -> bool:
         return rid in self.current
 
-    def kill(self, rid: int) -> None:
+    def kill(self, rid: int) -> int:
         r = self.current[rid]
         if r.proc.poll() is None:
-            r.ended_by = "killed by the host (reboot)"
+            r.ended_by = "killed by the host (a reboot or kill fault)"
             r.proc.kill()                          # a stopped (hung) process dies as well
         r.returncode = r.proc.wait(10.0)
+        return r.returncode
 
     def start(self, rid: int) -> None:
         old = self.current[rid]

@@ -622,7 +622,8 @@ _LINK_CHECKS: dict[str, Check] = {
 }
 
 
-_EVENT_COMMON = {"kind": _choice("motor", "encoder", "rab", "partition", "blackout", "host", "reboot", "hang"),
+_EVENT_COMMON = {"kind": _choice("motor", "encoder", "rab", "partition", "blackout", "host", "reboot", "hang",
+                                 "kill"),
                  "at_s": _float(ge=0), "until_s": _float(ge=0), "robots": _list}
 _EVENT_KEYS: dict[str, dict[str, Check]] = {
     "motor": {"wheel": _choice("left", "right", "both"), "mode": _choice("stuck", "dead", "gain"),
@@ -636,6 +637,7 @@ _EVENT_KEYS: dict[str, dict[str, Check]] = {
     "host": {"mode": _choice("stall"), "stall_ms": _float(ge=0)},
     "reboot": {"down_s": _float(ge=0)},
     "hang": {},
+    "kill": {},
 }
 _EVENT_REQUIRED = {("motor", "gain"): "gain", ("encoder", "drift"): "drift_counts_per_s",
                    ("rab", "blind"): "sector_rad", ("rab", "stale"): "latency_s", ("host", "stall"): "stall_ms"}
@@ -667,6 +669,8 @@ def _event(ctx: _Ctx, raw: object, path: str, n: int) -> dict:
         raise ctx.error(f"{path}.down_s", f"{path}.down_s is required for a reboot (how long the robot stays off, s)")
     if kind == "reboot" and "until_s" in ev:
         raise ctx.error(f"{path}.until_s", f"{path}.until_s: a reboot lasts down_s, it has no until_s")
+    if kind == "kill" and "until_s" in ev:
+        raise ctx.error(f"{path}.until_s", f"{path}.until_s: a kill has no end (run.restart may start it again)")
     if kind == "hang" and "until_s" not in ev:
         raise ctx.error(f"{path}.until_s", f"{path}.until_s is required for a hang (when the process resumes, s)")
     if kind == "partition" and "group" not in ev:
