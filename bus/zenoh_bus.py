@@ -49,7 +49,11 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
         return f"tcp/{host}:{s.getsockname()[1]}"
 
 
-def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, *,
+                listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> zenoh.Config:
+    """A router listens on ``endpoint`` (and ``listen``: given explicitly, e.g. a LAN address for
+    robots on other machines) and links to the routers in ``connect``; a client connects to
+    ``endpoint``."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"zenoh mode must be router, client or peer, got {mode!r}")
     conf = zenoh.Config()
@@ -61,9 +65,11 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS) -> z
     conf.insert_json5("transport/unicast/lowlatency", "true")     # needs QoS off
     conf.insert_json5("transport/unicast/qos/enabled", "false")
     conf.insert_json5("transport/shared_memory/enabled", "false")  # bundles are far below its 3 KB threshold
-    where = "listen/endpoints" if mode == "router" else "connect/endpoints"
-    conf.insert_json5(where, json.dumps([endpoint]))
-    if mode != "router":
+    if mode == "router":
+        conf.insert_json5("listen/endpoints", json.dumps([endpoint, *listen]))
+        conf.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    else:
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
         conf.insert_json5("listen/endpoints", "[]")   # a client listens on nothing
     return conf
 
@@ -195,12 +201,13 @@ class ZenohBus(Bus):
     """``ZenohBus(run_id, mode="client", endpoint="tcp/127.0.0.1:7447")``."""
 
     def __init__(self, run_id: str, mode: str = "client", endpoint: str = "tcp/127.0.0.1:7447",
-                 lease_ms: int = DEFAULT_LEASE_MS) -> None:
+                 lease_ms: int = DEFAULT_LEASE_MS, *, listen: tuple[str, ...] = (),
+                 connect: tuple[str, ...] = ()) -> None:
         super().__init__(run_id)
         self.mode = mode
         self.endpoint = endpoint
         self.lease_s = lease_ms / 1000.0
-        self.session = zenoh.open(make_config(mode, endpoint, lease_ms))
+        self.session = zenoh.open(make_config(mode, endpoint, lease_ms, listen=tuple(listen), connect=tuple(connect)))
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.alarm = _Alarm()
 
@@ -224,6 +231,19 @@ class ZenohBus(Bus):
             callback(str(sample.key_expr), sample.kind == put)
 
         return self.session.liveliness().declare_subscriber(key, on_sample, history=True).undeclare
+
+    def serve(self, topic: str, handler: Callable[[bytes], bytes]) -> None:
+        """Answer zenoh queries on ``topic``: ``handler(request payload) -> reply payload``, on
+        zenoh's thread. An answer that raises is a reply with an error, not a dead queryable."""
+        key = self.key(topic)
+
+        def on_query(query) -> None:
+            try:
+                reply = handler(query.payload.to_bytes() if query.payload is not None else b"")
+            except Exception as exc:  # noqa: BLE001 - the asker gets the error; the run goes on
+                reply = json.dumps({"error": f"{exc.__class__.__name__}: {exc}"}).encode()
+            query.reply(key, reply)
+        self._closers.append(self.session.declare_queryable(key, on_query).undeclare)
 
     def _close(self) -> None:
         self.alarm.close()

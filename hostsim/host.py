@@ -48,6 +48,7 @@ class HostResult:
     downtime_s: np.ndarray | None = None     # (N,) sim time each robot spent down after joining
     events: list[dict] = field(default_factory=list)        # deaths, rejoins and process faults
     overruns_injected: np.ndarray | None = None   # (N,) overruns a scheduled hang caused (real time)
+    rtt_s: list[list[float]] | None = None   # per robot: sensor bundle out -> its answer in, wall s
 
 
 class Host:
@@ -86,6 +87,7 @@ class Host:
         self.restart = restart or RestartPolicy()
         self.lease_s: float | None = getattr(transport, "lease_s", None)   # None: no liveliness lease (CAN)
         self._present: set[int] = set()      # robots whose liveliness is there now
+        self.joins = [0] * self.n            # how often each robot's liveliness appeared
         self._appeared: list[int] = []       # robots that (re)appeared while running, not yet handled
         self._running = False
         self._held: dict[int, str] = {}      # robots the host keeps down itself, and why
@@ -96,6 +98,9 @@ class Host:
         self._ov_before: dict[int, int] = {}      # real time: a hung robot's overrun count at its SIGSTOP
         self._settle: dict[int, float] = {}       # ... and when the ticks it skipped have all been reported
         self.overruns_injected = np.zeros(self.n, dtype=np.int64)
+        self._tick_wall = [0.0] * RTT_RING      # when each recent tick's bundles went out
+        self._tick_no = [-1] * RTT_RING
+        self.rtt_s: list[list[float]] = [[] for _ in range(self.n)]
         self._restarts = [0] * self.n
         self._down_since: dict[int, float] = {}
         self.downtime_s = np.zeros(self.n)
@@ -112,6 +117,7 @@ class Host:
             if alive:
                 self._joined.add(rid)
                 self._present.add(rid)
+                self.joins[rid] += 1
                 if self._running:
                     self._appeared.append(rid)
             else:
@@ -119,6 +125,11 @@ class Host:
                 if rid in self._joined:
                     self._gone.append(rid)
         self.transport.wake()
+
+    def present_robots(self) -> set[int]:
+        """Robots whose liveliness is there now (any thread)."""
+        with self._lock:
+            return set(self._present)
 
     def _handle_deaths(self) -> set[int]:
         """Robots whose liveliness went (down now) or came back (admitted now); returns the gone."""
@@ -393,7 +404,8 @@ class Host:
                           extra={"telemetry": np.array(self._telemetry).reshape(
                               len(self._times), self.n, self.sim.telemetry.shape[1])},
                           deaths=list(self.deaths), rejoined=list(self.rejoined), downtime_s=downtime,
-                          events=list(self.events), overruns_injected=self._injected_now())
+                          events=list(self.events), overruns_injected=self._injected_now(),
+                          rtt_s=[list(x) for x in self.rtt_s])
 
     def _injected_now(self) -> np.ndarray:
         out = self.overruns_injected.copy()
@@ -411,9 +423,18 @@ class Host:
             self._poses.append(self.sim.poses.copy())
             self._telemetry.append(self.sim.telemetry.copy())
 
+    def _rtt(self, rid: int, now: float) -> None:
+        """Robot rid's round trip for the tick its answer closed (its TICK_DONE's tick)."""
+        k = self.sim.last_done_tick[rid]
+        slot = k % RTT_RING
+        if k >= 0 and self._tick_no[slot] == k:
+            self.rtt_s[rid].append(now - self._tick_wall[slot])
+
     def _publish_tick(self, tick: int) -> set[int]:
         bundles = self.sim.sense(tick)
         live = set(np.flatnonzero(self.sim.alive).tolist())
+        slot = tick % RTT_RING
+        self._tick_wall[slot], self._tick_no[slot] = time.monotonic(), tick
         for rid in sorted(live):
             self.transport.send(rid, bundles[rid])
         if self.on_tick is not None:
@@ -446,6 +467,7 @@ class Host:
                 rid = item[0]
                 if rid in pending and sim.apply(rid, item[1], expect_tick=tick):
                     pending.discard(rid)
+                    self._rtt(rid, time.monotonic())
             sim.advance(self.control_dt)
             sim.t_s = (tick + 1) * self.control_dt        # no drift from summing substeps
             self.progress(sim.t_s, self.duration_s)
@@ -471,9 +493,13 @@ class Host:
         step = tick = 0
         while step < total:
             self._handle_deaths()
-            for rid, payload in transport.drain():
-                if 0 <= rid < self.n:
-                    sim.apply(rid, payload)
+            got = transport.drain()
+            if got:
+                now = time.monotonic()
+                for rid, payload in got:
+                    if 0 <= rid < self.n:
+                        sim.apply(rid, payload)
+                        self._rtt(rid, now)
             if step % per_tick == 0:
                 transport.poll()
                 self._supervise()
@@ -493,6 +519,9 @@ class Host:
                 t0 += behind
             elif behind < 0:
                 time.sleep(-behind)
+
+
+RTT_RING = 64          # ticks whose send time is kept for round-trip times
 
 
 @dataclass

@@ -127,6 +127,7 @@ class Simulator:
         self.counters = Counters()
         self.robot_overruns = np.zeros(n, dtype=np.int64)   # as each robot's last TICK_DONE reported
         self.overruns_banked = np.zeros(n, dtype=np.int64)  # earlier processes' counts (restarted robots)
+        self.last_done_tick = [-1] * n                      # the tick of each robot's last TICK_DONE
         self.telemetry = np.full((n, 0), np.nan)   # latest value of each app telemetry channel (set_telemetry)
         self._last_heartbeat_s = -np.inf
 
@@ -282,6 +283,7 @@ class Simulator:
                 if msg.overruns < self.robot_overruns[i]:     # a fresh process counts from 0 again
                     self.overruns_banked[i] += self.robot_overruns[i]
                 self.robot_overruns[i] = msg.overruns     # the firmware's own count so far
+                self.last_done_tick[i] = msg.tick
             else:
                 self.counters.malformed += 1   # decodable, but not a frame a robot sends
         if motor is None:

@@ -8,6 +8,8 @@
   shoal list         the built-in scenarios
   shoal sweep SCENARIO --param KEY=V1,V2 [--param ...] [--seeds 5] [--jobs J] [--out DIR]
   shoal bench [SECTION ...] [--json]   lockstep against the transport floor, real time, CAN, start-up
+  shoal robots --connect tcp/HOST:PORT [--robots IDS]   this machine's robots of a run started
+                     elsewhere with --listen and --remote (docs/multi-host.md)
   shoal chaos [SCENARIO] [run options]   a run (default polygon, 120 s) under seeded kills, hangs,
                      reboots and partitions; its results checked
 
@@ -99,6 +101,11 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.add_argument("--external", type=int, action="append", default=[], metavar="K",
                    help="do not spawn robot K: wait for a firmware you start (the command is printed)")
+    p.add_argument("--listen", action="append", default=[], metavar="tcp/ADDR:PORT",
+                   help="the run's router also listens here, for robots on other machines (explicit only: "
+                        "by default everything stays on loopback)")
+    p.add_argument("--remote", metavar="IDS",
+                   help="robots IDS (e.g. 60-119 or 3,5,7) are started by `shoal robots` on other machines")
     p.add_argument("--restart", choices=["no", "on-failure"],
                    help="run.restart: start a robot process again when it exits on its own")
     g = p.add_argument_group("radio impairments (faults.radio.*)")
@@ -145,8 +152,11 @@ def cmd_run(args: argparse.Namespace, scenario: str, chaos: bool = False) -> int
         print(f"shoal: {line}", file=sys.stderr, flush=True)
 
     try:
+        from .remote import parse_ids
+        remote = parse_ids(args.remote, sc.run.robots) if args.remote else frozenset()
         outcome = run_scenario(sc, out, progress=progress, log=log, external=frozenset(args.external),
-                               record_can=args.record_can, record=args.record, live_port=args.live)
+                               record_can=args.record_can, record=args.record, live_port=args.live,
+                               listen=tuple(args.listen), remote=remote)
     except ValueError as exc:
         print(f"shoal: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -195,6 +205,9 @@ def main(argv: list[str] | None = None) -> int:
     add_run_args(run)
     demo = sub.add_parser("demo", help="run the built-in polygon scenario")
     add_run_args(demo)
+    robots = sub.add_parser("robots", help="start this machine's share of a run hosted elsewhere (--remote)")
+    from .remote import add_robots_args, cmd_robots
+    add_robots_args(robots)
     chaos = sub.add_parser("chaos", help="a run under seeded random kills, hangs, reboots and partitions, then checked")
     chaos.add_argument("scenario", nargs="?", default="polygon")
     add_run_args(chaos)
@@ -217,6 +230,8 @@ def main(argv: list[str] | None = None) -> int:
             return cmd_run(args, args.scenario)
         if args.command == "demo":
             return cmd_run(args, "polygon")
+        if args.command == "robots":
+            return cmd_robots(args)
         if args.command == "chaos":
             if args.duration is None:
                 args.duration = 120.0

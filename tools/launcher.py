@@ -269,13 +269,16 @@ EXTERNAL_JOIN_TIMEOUT_S = 24 * 3600.0   # a user starting a firmware by hand: wa
 
 
 @contextlib.contextmanager
-def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, extra: dict):
+def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, extra: dict,
+                   listen: tuple[str, ...] = ()):
     """The host's transport for the run, and the endpoint robots connect to: a zenoh router on
-    loopback (hosting the liveliness token robots watch), or the virtual CAN hub (one channel per
-    robot, captured to ``out_dir/can/robotK.log`` with ``record_can``)."""
+    loopback (hosting the liveliness token robots watch; also on ``listen``, for robots on other
+    machines), or the virtual CAN hub (one channel per robot, captured to
+    ``out_dir/can/robotK.log`` with ``record_can``)."""
     if sc.run.bus == "zenoh":
         endpoint = free_tcp_endpoint()
-        with ZenohBus(run_id, mode="router", endpoint=endpoint, lease_ms=lease_ms_for(sc.run.clock)) as bus:
+        with ZenohBus(run_id, mode="router", endpoint=endpoint, lease_ms=lease_ms_for(sc.run.clock),
+                      listen=listen) as bus:
             bus.declare_token(topics.HOST_ALIVE)
             transport = BundleTransport(bus)
             yield transport, endpoint
@@ -314,7 +317,8 @@ def _channel_summary(st: dict) -> dict:
 def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                  external: frozenset[int] = frozenset(), record_can: bool = False,
                  on_joined=None, on_tick=None, record: str = "default",
-                 live_port: int | None = None) -> RunOutcome:
+                 live_port: int | None = None, listen: tuple[str, ...] = (),
+                 remote: frozenset[int] = frozenset()) -> RunOutcome:
     """Run ``sc`` to its end (or until Ctrl-C) and write the results folder ``out_dir``.
     Robots in ``external`` are not spawned: the host waits for firmwares the user starts (with
     the printed command), as with a board on a bench or a firmware under a debugger.
@@ -322,10 +326,14 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
     ``on_tick(tick, sim)`` after each control tick's sensor bundles are out (``sim.last`` holds
     what the devices reported; an observer reads, never changes, the simulator).
     ``record``: run.mcap's level ("default", "full", "off"); ``live_port``: serve the run's
-    channels as a Foxglove WebSocket on 127.0.0.1:PORT (0: any free port) while it runs."""
-    bad = sorted(k for k in external if not 0 <= k < sc.run.robots)
+    channels as a Foxglove WebSocket on 127.0.0.1:PORT (0: any free port) while it runs.
+    ``listen``: more endpoints for the run's router (e.g. ``tcp/192.168.1.10:7447``); robots in
+    ``remote`` are started by ``shoal robots`` on other machines (tools.remote), and awaited."""
+    bad = sorted(k for k in external | remote if not 0 <= k < sc.run.robots)
     if bad:
-        raise ValueError(f"--external {bad[0]}: robot ids are 0..{sc.run.robots - 1}")
+        raise ValueError(f"--external/--remote {bad[0]}: robot ids are 0..{sc.run.robots - 1}")
+    if remote and (sc.run.bus != "zenoh" or not listen):
+        raise ValueError("--remote needs the zenoh bus and a --listen address other machines can reach")
     out_dir.mkdir(parents=True, exist_ok=True)
     res.write_scenario(out_dir, sc)
     sim = build_simulator(sc)
@@ -342,17 +350,25 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
     extra: dict = {}
     wall0 = time.monotonic()
     try:
-        with open_transport(sc, run_id, out_dir, record_can or capture_can, extra) as (transport, endpoint):
+        with open_transport(sc, run_id, out_dir, record_can or capture_can, extra, listen) as (transport, endpoint):
             extra["endpoint"] = {"run_id": run_id, **({"can_hub": endpoint} if sc.run.bus == "can"
                                                       else {"zenoh_router": endpoint})}
             log(f"{'CAN hub (socketcand)' if sc.run.bus == 'can' else 'zenoh router'} on {endpoint}, run id {run_id}")
-            join_timeout = EXTERNAL_JOIN_TIMEOUT_S if external else sc.run.join_timeout_s
+            join_timeout = EXTERNAL_JOIN_TIMEOUT_S if external or remote else sc.run.join_timeout_s
             host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
                         clock=sc.run.clock, deadline_s=sc.run.deadline_s, join_timeout_s=join_timeout,
                         realtime_tolerance_s=sc.run.realtime_tolerance_s, progress=progress, log=log,
                         on_tick=observe, process_events=sc.faults.events,
                         restart=RestartPolicy(sc.run.restart, sc.run.restart_backoff_s, sc.run.restart_limit))
             host.listen()                           # before anything can connect and say hello
+            if remote:
+                from .remote import ASSIGN_TOPIC, Assigner, _ids_text
+                argv_of = lambda k: firmware_command(sc, k, run_id, endpoint, managed=False)[3:]   # noqa: E731
+                transport.bus.serve(ASSIGN_TOPIC, Assigner(remote, argv_of, host.present_robots, lambda: list(host.joins),
+                                                           {"run_id": run_id, "clock": sc.run.clock}, log))
+                for where in listen:
+                    log(f"waiting for robots {_ids_text(remote)} from other machines; on each run:\n"
+                        f"  shoal robots --connect {where}")
             for k in sorted(external):
                 log(f"waiting for external robot {k}; start it with:\n  "
                     + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False)))
@@ -363,7 +379,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
             try:
                 t_spawn = time.monotonic()
                 spawner = start_spawner(sc)
-                robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", spawner, external)
+                robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", spawner, external | remote)
                 host.control = Supervisor(sc, run_id, endpoint, out_dir / "logs", spawner, robots)
                 result = host.run(on_joined=joined, since=t_spawn)
             except KeyboardInterrupt:

@@ -164,6 +164,7 @@ def compute_metrics(sc: Scenario, sim, result, failed,
         "robots_died": list(result.deaths) if result.deaths else [{"robot": r, "t_s": ts, "cause": "lost"}
                                                                    for r, ts in result.died],
         "robots_rejoined": [{"robot": r, "t_s": ts} for r, ts in result.rejoined],
+        "rtt_ms": rtt_report(result.rtt_s),
         "downtime_s": result.downtime_s.tolist() if result.downtime_s is not None else None,
         "robots_failed": [{"robot": r.robot_id, "returncode": r.returncode} for r in failed],
         "trajectory_sha256": mt.trajectory_sha256(t, poses),
@@ -210,6 +211,17 @@ def write_trajectory(out_dir: Path, t: np.ndarray, poses: np.ndarray) -> None:
             for i in range(poses.shape[1]):
                 x, y, th = poses[k, i]
                 w.writerow([repr(float(t[k])), i, repr(float(x)), repr(float(y)), repr(float(th))])
+
+
+def rtt_report(rtt_s) -> dict | None:
+    """Round trips (a robot's sensor bundle out, its answer in; wall clock, robot compute
+    included): over all robots and each robot's median."""
+    if not rtt_s or not any(rtt_s):
+        return None
+    allv = np.concatenate([np.asarray(x, dtype=float) for x in rtt_s if x])
+    return {"median": 1000 * float(np.median(allv)), "p99": 1000 * float(np.percentile(allv, 99)),
+            "max": 1000 * float(allv.max()),
+            "by_robot_median": [1000 * float(np.median(x)) if x else None for x in rtt_s]}
 
 
 def write_events(out_dir: Path, sim, result=None) -> None:
@@ -393,6 +405,8 @@ def summary(metrics: dict, out_dir: Path) -> str:
         ("min pair distance", _fmt(m["min_pair_distance_m"], ".3f", " m")),
         ("collisions", str(m["collisions"])),
         *([("real time", realtime_line(m["realtime"]))] if m.get("realtime") else [("deadline misses", str(m["deadline_misses"]))]),
+        *([("round trip", f"median {m['rtt_ms']['median']:.1f} ms, p99 {m['rtt_ms']['p99']:.1f} ms, "
+                          f"max {m['rtt_ms']['max']:.0f} ms (bundle out to answer in)")] if m.get("rtt_ms") else []),
         ("radio messages", f"sent {m['messages']['sent']}, delivered {m['messages']['delivered']}, dropped {m['messages']['dropped']}"),
         ("robots", robots_line(m)),
         ("trajectory sha256", m["trajectory_sha256"][:16] + "…"),
