@@ -1,0 +1,100 @@
+"""One swarm across machines: robots in another network namespace (a second "host", joined to
+this one by a veth pair the test creates and removes) join a run through zenoh's router mesh.
+A lockstep run split across the two gives the same trajectory as on one host; a robot host that
+dies takes its robots with it and the run goes on; started again, its robots rejoin."""
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from conftest import wait_until
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _sh(cmd: str) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, shell=True, capture_output=True, text=True)
+
+
+@pytest.fixture
+def other_host():
+    """A network namespace with its own loopback, reachable at 10.K.0.2 from 10.K.0.1 here."""
+    k = 100 + os.getpid() % 100
+    ns, a, b = f"shoal{os.getpid()}", f"sha{os.getpid()}", f"shb{os.getpid()}"
+    made = _sh(f"ip netns add {ns}")
+    if made.returncode:
+        pytest.skip(f"cannot create a network namespace here (ip netns add: {made.stderr.strip()})")
+    try:
+        for cmd in (f"ip link add {a} type veth peer name {b}", f"ip link set {b} netns {ns}",
+                    f"ip addr add 10.{k}.0.1/24 dev {a}", f"ip link set {a} up",
+                    f"ip netns exec {ns} ip addr add 10.{k}.0.2/24 dev {b}",
+                    f"ip netns exec {ns} ip link set {b} up", f"ip netns exec {ns} ip link set lo up"):
+            r = _sh(cmd)
+            assert r.returncode == 0, f"{cmd}: {r.stderr}"
+        yield ns, f"10.{k}.0.1"
+    finally:
+        _sh(f"ip netns del {ns}")
+        _sh(f"ip link del {a}")
+
+
+def shoal(*args):
+    return [sys.executable, "-m", "tools.cli", *args]
+
+
+def start_run(tmp_path, addr, port, *extra):
+    p = subprocess.Popen(shoal("run", "polygon", "--robots", "6", "--quiet", "--no-record", "--out", str(tmp_path / "o"),
+                               "--listen", f"tcp/{addr}:{port}", "--remote", "3-5", *extra),
+                         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True).start()
+    assert wait_until(lambda: any("shoal robots --connect" in l for l in lines), 60), lines
+    return p, lines
+
+
+def robots_on(ns, addr, port, logs):
+    return subprocess.Popen(["ip", "netns", "exec", ns, *shoal("robots", "--connect", f"tcp/{addr}:{port}",
+                                                               "--logs", str(logs))],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def test_a_swarm_split_across_two_hosts_gives_the_one_host_trajectory(other_host, tmp_path, run):
+    ns, addr = other_host
+    p, lines = start_run(tmp_path, addr, 17600 + os.getpid() % 300)
+    r = robots_on(ns, addr, 17600 + os.getpid() % 300, tmp_path / "remote")
+    out, _ = p.communicate(timeout=120)
+    rout, _ = r.communicate(timeout=30)
+    assert p.returncode == 0 and r.returncode == 0, (lines, rout)
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    one = run("polygon", robots=6, out=tmp_path / "one").metrics
+    assert m["trajectory_sha256"] == one["trajectory_sha256"]
+    assert m["robots_joined"] == 6 and m["deadline_misses"] == 0
+    assert "robots 3-5" in rout and sorted(os.listdir(tmp_path / "remote")) == [f"robot_{k}.log" for k in (3, 4, 5)]
+    assert all(x is not None for x in m["rtt_ms"]["by_robot_median"])   # remote ones measured too
+
+
+def test_a_robot_host_that_dies_takes_its_robots_and_they_rejoin_when_it_returns(other_host, tmp_path):
+    ns, addr = other_host
+    port = 17900 + os.getpid() % 300
+    p, lines = start_run(tmp_path, addr, port, "--duration", "240")
+    r = robots_on(ns, addr, port, tmp_path / "remote1")
+    try:
+        assert wait_until(lambda: any("6 of 6 robots joined" in l for l in lines), 60), lines
+        r.kill()                                            # the whole robot host: no goodbye
+        r.wait()
+        assert wait_until(lambda: sum("lost at" in l for l in lines) == 3, 30), lines
+        r2 = robots_on(ns, addr, port, tmp_path / "remote2")   # it comes back: its robots rejoin
+        out, _ = p.communicate(timeout=180)
+        r2.communicate(timeout=30)
+    finally:
+        p.kill()
+        r.kill()
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert sorted(d["robot"] for d in m["robots_died"]) == [3, 4, 5]
+    assert all(d["cause"] == "lost" for d in m["robots_died"])
+    assert sorted(x["robot"] for x in m["robots_rejoined"]) == [3, 4, 5]
+    assert m["completed"] and p.returncode == 1            # robots were lost: exit status 1
+    assert m["shape_error_final"] < 0.05
