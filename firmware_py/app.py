@@ -11,6 +11,8 @@ import operator
 import random
 from dataclasses import dataclass, field
 
+from .params import ParamSpec
+
 _TWO_PI = 2.0 * math.pi
 
 
@@ -108,10 +110,35 @@ class App:
     publish values for the experimenter (its estimates, its internal state) by naming them in
     ``TELEMETRY`` and returning them, in that order, from ``telemetry()`` (called after each step;
     NaN for "no value"). ``ROBOT_PARAMS`` maps parameters that describe the robot itself (its
-    motors) to the Geometry attribute they default to when the scenario does not set them."""
+    motors) to the Geometry attribute they default to when the scenario does not set them.
+    ``PARAMS`` is the app's parameter specification (firmware_py.params): the app checks its
+    parameters with it when constructed, and the scenario loader checks a scenario's with the
+    same code (``validate_params``) before any process starts."""
     name = ""
     TELEMETRY: tuple[str, ...] = ()
     ROBOT_PARAMS: dict[str, str] = {}
+    PARAMS: ParamSpec | None = None
+
+    @classmethod
+    def param_spec(cls) -> ParamSpec:
+        """The app's PARAMS, or a specification of its DEFAULTS table (types only)."""
+        if cls.PARAMS is None:
+            cls.PARAMS = ParamSpec(cls.name, dict(getattr(cls, "DEFAULTS", {}) or {}))
+        return cls.PARAMS
+
+    @classmethod
+    def check_params(cls, p: dict, n_robots: int) -> None:
+        """Rules between merged parameters ``p`` and with the robot count (robot ids, one entry
+        per robot); raise params.ParamError. None by default."""
+
+    @classmethod
+    def validate_params(cls, params: dict, n_robots: int) -> dict:
+        """The app's defaults overlaid with ``params``, every value and rule checked (raises
+        params.ParamError, a ValueError): what the app does at construction, and what the
+        scenario loader does at load."""
+        p = cls.param_spec().merge(params)
+        cls.check_params(p, n_robots)
+        return p
 
     def telemetry(self) -> tuple[float, ...]:
         return ()

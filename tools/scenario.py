@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import random
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -29,6 +30,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 from firmware_py import app as fw_app
+from firmware_py import params as fw_params
 from bus.impairments import LinkSpec
 from hostsim.motion import make_motion
 from hostsim.spec import RobotSpec
@@ -599,7 +601,8 @@ def validate_scenario(raw: Mapping, *, label: str = "<dict>", source: str = "<di
     formation = FormationConfig(**ctx.section(formation_raw, FormationConfig, _FORMATION_CHECKS,
                                               "formation."))
     formation = _formation_shape(ctx, formation, run.robots)
-    app, formation = _app(ctx, ctx.table(raw, "app"), formation, "edge_m" in formation_raw, robot)
+    app, formation = _app(ctx, ctx.table(raw, "app"), formation, "edge_m" in formation_raw, robot,
+                          run.robots)
     faults = _faults(ctx, ctx.table(raw, "faults"), run.robots)
     can = CanConfig(**ctx.section(ctx.table(raw, "can"), CanConfig, _CAN_CHECKS, "can."))
     return Scenario(name=name, description=description, run=run, robot=robot, world=world,
@@ -896,7 +899,7 @@ def geometry_of(spec: RobotSpec) -> fw_app.Geometry:
 
 
 def _app(ctx: _Ctx, raw: dict, formation: FormationConfig, formation_edge_given: bool,
-         robot: RobotSpec) -> tuple[AppConfig, FormationConfig]:
+         robot: RobotSpec, n_robots: int) -> tuple[AppConfig, FormationConfig]:
     """App name and params (DEFAULTS updated with the given ones), and the shared edge length.
     Parameters that describe the robot (the app's ROBOT_PARAMS), when not given, come from
     [robot] instead of DEFAULTS, so the resolved scenario shows what the firmware will use.
@@ -908,7 +911,9 @@ def _app(ctx: _Ctx, raw: dict, formation: FormationConfig, formation_edge_given:
     ctx.keys(raw, ["name", "params"], "app.")
     name = ctx.value("app.name", raw.get("name", AppConfig.name), _str)
     cls = _app_class(ctx, name)
-    defaults = dict(getattr(cls, "DEFAULTS", {}) or {})
+    spec = (cls.param_spec() if hasattr(cls, "param_spec")        # the firmware's own checks
+            else fw_params.ParamSpec(name, dict(getattr(cls, "DEFAULTS", {}) or {})))
+    defaults = spec.defaults()
     edge_key = getattr(cls, "FORMATION_EDGE_PARAM", "edge_m")   # the app's name for formation.edge_m
     given = ctx.table(raw, "params", "app.")
     if given and not defaults:
@@ -921,7 +926,11 @@ def _app(ctx: _Ctx, raw: dict, formation: FormationConfig, formation_edge_given:
         if k in params:
             params[k] = getattr(geometry, attr)
     for k, v in given.items():
-        params[k] = ctx.value(f"app.params.{k}", v, _like(defaults[k]))
+        try:
+            params[k] = spec.check(k, v)
+        except fw_params.ParamError as e:
+            raise ctx.error(f"app.params.{k}", f"app.params.{k} must be {e.expected}, got {_fmt(v)}"
+                                               f"{f' — did you mean {e.hint!r}?' if e.hint else ''}") from None
     if edge_key in defaults and formation.shape != "none":
         r_app = ctx.rank(f"app.params.{edge_key}", edge_key in given)
         r_formation = ctx.rank("formation.edge_m", formation_edge_given)
@@ -933,7 +942,28 @@ def _app(ctx: _Ctx, raw: dict, formation: FormationConfig, formation_edge_given:
             formation = dataclasses.replace(formation, edge_m=float(params[edge_key]))
         else:
             params[edge_key] = formation.edge_m
+    _check_app(ctx, cls, name, params, n_robots, geometry)
     return AppConfig(name=name, params=params), formation
+
+
+def _check_app(ctx: _Ctx, cls: type, name: str, params: dict, n: int, geometry: fw_app.Geometry) -> None:
+    """The rules between the app's parameters and with the robot count (the app's own
+    ``check_params``), then robot 0's app built as its firmware will build it: what would make
+    every robot process fail at start fails here, before any process starts."""
+    if not (isinstance(cls, type) and issubclass(cls, fw_app.App)):
+        return
+    try:
+        cls.check_params(params, n)
+    except fw_params.ParamError as e:
+        allowed = f" (expected {e.expected})" if e.expected else ""
+        raise ctx.error(f"app.params.{e.key}", f"app.params.{e.key}: {e.message}{allowed}") from None
+    try:
+        cls(0, n, dict(params), geometry, random.Random(0))
+    except fw_params.ParamError as e:
+        raise ctx.error(f"app.params.{e.key}", f"app.params.{e.key}: {e.message}") from None
+    except (ValueError, TypeError, KeyError, IndexError, ArithmeticError) as e:
+        raise ctx.error("app.params", f"app.params: app '{name}' rejects these parameters "
+                                      f"for {n} robots: {e}") from None
 
 
 def _app_class(ctx: _Ctx, name: str) -> type:
@@ -944,21 +974,6 @@ def _app_class(ctx: _Ctx, name: str) -> type:
         raise ctx.error("app.name", f"app.name: unknown app '{name}'; known apps: "
                                     f"{', '.join(known) or '(none)'}"
                                     f"{_hint(name, known)}") from None
-
-
-def _like(default: object) -> Check:
-    """A check that a parameter has its default's type (int accepted for float)."""
-    if isinstance(default, bool):
-        return _bool
-    if isinstance(default, int):
-        return _int()
-    if isinstance(default, float):
-        return _float()
-    if isinstance(default, str):
-        return _str
-    if isinstance(default, (list, tuple)):
-        return _list
-    return lambda v: v   # no type to compare with
 
 
 # --------------------------------------------------------------------------- TOML writer

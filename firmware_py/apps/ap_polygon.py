@@ -102,8 +102,8 @@ import struct
 
 from .. import formation
 from ..app import App, Command, Observation, radio_items, register
-from .flores import DRIVE_DEFAULTS, DRIVE_ROBOT_PARAMS, drive_from_params, finite_pose, merge_params
-from ..params import robot_defaults
+from .flores import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params, finite_pose
+from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, robot_defaults
 
 _TWO_PI = 2.0 * math.pi
 _TINY = 1e-12
@@ -181,18 +181,26 @@ class ApPolygon(App):
         # --- drive (5., 6.; flores.Drive) -------------------------------------------------
         **DRIVE_DEFAULTS,
     }
+    PARAMS = ParamSpec(name, DEFAULTS, choices=_CHOICES, shapes={"target_xy": "xy"}, ranges={
+        "edge_m": POSITIVE, "ell_m": POSITIVE, "tension_k": NON_NEGATIVE,
+        "v_max_frac": NON_NEGATIVE, "obstacle_k": NON_NEGATIVE, "avoid_k": NON_NEGATIVE,
+        "avoid_a0_nd": NON_NEGATIVE, "avoid_a_step_edges": NON_NEGATIVE,
+        "avoid_a_max_nd": NON_NEGATIVE, "avoid_floor_frac": UNIT, "chirality_k": NON_NEGATIVE,
+        "chirality_min_frac": NON_NEGATIVE, "safety_k": NON_NEGATIVE, **DRIVE_RANGES})
+
+    @classmethod
+    def check_params(cls, p: dict, n_robots: int) -> None:
+        if p["target"] and p["target_xy"]:
+            raise ParamError("ap-polygon", "target_xy", "give target_xy or target = true, not both")
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = robot_defaults(merge_params(self.name, params, self.DEFAULTS, _CHOICES), params,
-                           geometry, self.ROBOT_PARAMS)
+        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
         self.cfg = p
         n = n_robots
         d = float(p["edge_m"])
         if n < 1 or not 0 <= robot_id < n:
             raise ValueError(f"ap-polygon: robot id {robot_id} outside 0..{n - 1}")
-        if d <= 0.0 or float(p["ell_m"]) <= 0.0:
-            raise ValueError("ap-polygon: edge_m and ell_m must be > 0")
         self._k = float(p["tension_k"])
         self._g = float(p["gain_per_s"])
         self._v_max = float(p["v_max_frac"]) * geometry.max_speed_mps
@@ -202,13 +210,9 @@ class ApPolygon(App):
         self._k_o = float(p["obstacle_k"])
         self._ignore_robots = bool(p["proximity_ignore_robots"])
         self._rob_reach = self._body + float(p["proximity_robot_tol_m"])
-        tgt = p["target_xy"]
-        if len(tgt) not in (0, 2):
-            raise ValueError("ap-polygon: target_xy must be [] or [x_m, y_m]")
+        tgt = p["target_xy"]                           # [] or [x, y] (PARAMS)
         self._target = (float(tgt[0]), float(tgt[1])) if tgt else None
         self._beacon = bool(p["target"])
-        if self._beacon and tgt:
-            raise ValueError("ap-polygon: give target_xy or target = true, not both")
         self._k_t = float(p["target_gain_per_s"])
         self._v_t = float(p["target_speed_mps"])
         self._ref_closest = p["target_ref"] == "closest"

@@ -110,7 +110,7 @@ import math
 from bisect import bisect_left
 
 from ..app import App, Command, Observation, register, reverse_gear, wrap_angle
-from ..params import robot_defaults
+from ..params import POSITIVE, ParamSpec, robot_defaults
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -283,21 +283,14 @@ class FishSchool(App):
         "wander_period_s": 2.0,           # s, a new arc every period
     }
 
+    PARAMS = ParamSpec(name, DEFAULTS, choices={"lost_behaviour": ("stop", "wander")},
+                       ranges={"d_u_m": POSITIVE})
+
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        unknown = sorted(set(params) - set(self.DEFAULTS))
-        if unknown:
-            raise ValueError(f"fish-school: unknown parameter(s) {unknown}")
-        p = dict(self.DEFAULTS)
-        p.update(params)
-        robot_defaults(p, params, geometry, self.ROBOT_PARAMS)
+        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
         self.cfg = p
-        if p["lost_behaviour"] not in ("stop", "wander"):
-            raise ValueError(f"fish-school: lost_behaviour must be 'stop' or 'wander', "
-                             f"got {p['lost_behaviour']!r}")
         self._du = float(p["d_u_m"])
-        if self._du <= 0.0:
-            raise ValueError("fish-school: d_u_m must be > 0")
         self._sb = float(p["sensing_boundary_m"])
         self._dv = float(p["virtual_distance_m"])
         self._sector = float(p["sector_half_rad"])

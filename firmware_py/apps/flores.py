@@ -95,7 +95,7 @@ import operator
 import struct
 
 from ..app import App, Command, Geometry, Observation, radio_items, register
-from ..params import merge_params, robot_defaults  # noqa: F401  (merge_params re-exported for ap_polygon)
+from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, robot_defaults
 
 _S3 = math.sqrt(3.0)
 _F32_MAX = 3.0e38
@@ -248,6 +248,8 @@ def drive_from_params(p: dict, geometry: Geometry) -> Drive:
 DRIVE_ROBOT_PARAMS = {"wheel_accel_rad_s2": "max_wheel_accel_rad_s2"}   # the robot's own: App.ROBOT_PARAMS
 
 
+DRIVE_RANGES = {"wheel_speed_frac": NON_NEGATIVE, "governor_share": UNIT}   # the drive's own rules
+
 DRIVE_DEFAULTS: dict = {
     "wheel_speed_frac": 1.0,          # 1, wheel speed limit / geometry's maximum
     "governor": True,                 # cap the closing speed toward robots (5.)
@@ -289,11 +291,42 @@ class Flores(App):
         # --- drive (5., ours) -----------------------------------------------------------
         **DRIVE_DEFAULTS,
     }
+    PARAMS = ParamSpec(name, DEFAULTS, choices=_CHOICES, ranges={
+        "saturation_scale_m": POSITIVE, "formation_scale_m": POSITIVE, "d_m": POSITIVE,
+        "ell_m": POSITIVE, **DRIVE_RANGES})
+
+    @classmethod
+    def check_params(cls, p: dict, n_robots: int) -> None:
+        """Seed 002 Theorem 4 (eps > 2 mu / d, unless waived) and the graph: one neighbour list
+        and one offset list per robot, of equal lengths, of other robots' ids and [x, y] offsets."""
+        eps_min = 2.0 * p["mu_mps"] / p["d_m"]
+        if p["enforce_epsilon_condition"] and not p["epsilon_per_s"] > eps_min:
+            raise ParamError("flores", "epsilon_per_s",
+                             f"epsilon_per_s = {p['epsilon_per_s']} violates eps > 2 mu / d = "
+                             f"{eps_min:.4g} (seed 002 Theorem 4); set "
+                             "enforce_epsilon_condition = False to run it anyway",
+                             f"a number > {eps_min:.4g}")
+        nbrs, offs, n = p["neighbours"], p["offsets"], n_robots
+        if len(nbrs) != n or len(offs) != n:
+            raise ParamError("flores", "neighbours",
+                             f"neighbours and offsets need one entry per robot ({n}), "
+                             f"got {len(nbrs)} and {len(offs)}", f"{n} lists")
+        for i, (mine, my_off) in enumerate(zip(nbrs, offs)):
+            if not isinstance(mine, list) or not isinstance(my_off, list) or len(mine) != len(my_off):
+                raise ParamError("flores", "offsets", f"robot {i}: neighbours {mine!r} and offsets "
+                                 f"{my_off!r} must be lists of the same length")
+            seen = []
+            for j, c in zip(mine, my_off):
+                if not (isinstance(c, list) and len(c) == 2 and all(isinstance(x, (int, float)) for x in c)):
+                    raise ParamError("flores", "offsets", f"robot {i}: bad offset {c!r}, expected [x, y]")
+                if not (isinstance(j, int) and 0 <= j < n) or j == i or j in seen:
+                    raise ParamError("flores", "neighbours", f"robot {i}: bad neighbour id {j!r}",
+                                     f"other robots' ids 0..{n - 1}, each once")
+                seen.append(j)
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = robot_defaults(merge_params(self.name, params, self.DEFAULTS, _CHOICES), params,
-                           geometry, self.ROBOT_PARAMS)
+        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
         self.cfg = p
         n = n_robots
         if n < 1 or not 0 <= robot_id < n:
@@ -305,44 +338,16 @@ class Flores(App):
         self._eps = float(p["epsilon_per_s"])
         self._ell = float(p["ell_m"])
         guard = float(p["guard_m"])
-        if (self._mu < 0.0 or self._s <= 0.0 or self._d <= 0.0 or self._eps < 0.0
-                or self._ell <= 0.0 or guard < 0.0):
-            raise ValueError("flores: need mu_mps >= 0, saturation_scale_m > 0, d_m > 0, "
-                             "epsilon_per_s >= 0, ell_m > 0, guard_m >= 0")
         self.epsilon_min = 2.0 * self._mu / self._d       # seed Theorem 4: eps > 2 mu / d
-        if p["enforce_epsilon_condition"] and not self._eps > self.epsilon_min:
-            raise ValueError(f"flores: epsilon_per_s = {self._eps} violates eps > 2 mu / d = "
-                             f"{self.epsilon_min:.4g} (seed 002 Theorem 4); set "
-                             "enforce_epsilon_condition = False to run it anyway")
         self._d_on2 = (self._d + guard) ** 2
         self._fallback = bool(p["repulsion_radio_fallback"])
         self._timeout = float(p["radio_timeout_s"])
         self.drive = drive_from_params(p, geometry)
 
-        nbrs, offs = p["neighbours"], p["offsets"]
-        if len(nbrs) != n or len(offs) != n:
-            raise ValueError(f"flores: neighbours and offsets need one entry per robot ({n}), "
-                             f"got {len(nbrs)} and {len(offs)}")
-        scale = float(p["formation_scale_m"])
-        mine, my_off = nbrs[robot_id], offs[robot_id]
-        if len(mine) != len(my_off):
-            raise ValueError(f"flores: robot {robot_id} has {len(mine)} neighbours but "
-                             f"{len(my_off)} offsets")
-        self._nbrs: list[int] = []
-        self._offs: list[tuple[float, float]] = []
-        for j, c in zip(mine, my_off):
-            try:
-                j = operator.index(j)
-                cx, cy = float(c[0]), float(c[1])
-            except (TypeError, ValueError, IndexError):
-                raise ValueError(f"flores: robot {robot_id}: bad neighbour/offset "
-                                 f"{j!r}: {c!r}") from None
-            if not 0 <= j < n or j == robot_id or j in self._nbrs:
-                raise ValueError(f"flores: robot {robot_id}: bad neighbour id {j}")
-            if not (math.isfinite(cx) and math.isfinite(cy)):
-                raise ValueError(f"flores: robot {robot_id}: non-finite offset {c!r}")
-            self._nbrs.append(j)
-            self._offs.append((scale * cx, scale * cy))
+        scale = float(p["formation_scale_m"])        # the graph is checked (check_params)
+        self._nbrs: list[int] = list(p["neighbours"][robot_id])
+        self._offs: list[tuple[float, float]] = [(scale * float(c[0]), scale * float(c[1]))
+                                                 for c in p["offsets"][robot_id]]
 
         # Latest broadcast per source: pose and arrival time.
         self._rx_x = [0.0] * n

@@ -122,7 +122,7 @@ import operator
 import struct
 
 from ..app import App, Command, Observation, radio_items, register, wrap_angle
-from ..params import merge_params, robot_defaults  # noqa: F401  (merge_params re-exported for observer_lf)
+from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, at_least, between, per_robot, robot_defaults
 
 _TWO_PI = 2.0 * math.pi
 _HALF_PI = 0.5 * math.pi
@@ -454,18 +454,29 @@ class Lft(App):
         # --- radio (6.) -------------------------------------------------------------------
         "radio_timeout_s": 0.5,         # s, received data older than this expire
     }
+    PARAMS = ParamSpec(name, DEFAULTS, choices=_CHOICES,
+                       shapes={"slots": "points", "waypoints": "points"}, ranges={
+                           "leader_id": NON_NEGATIVE, "side_m": POSITIVE, "gain_u": NON_NEGATIVE,
+                           "gain_phi": NON_NEGATIVE, "heading_filter": UNIT,
+                           "fov_angle_rad": between(0.0, 2.0 * math.pi), "dwa_grid": at_least(2),
+                           "v_max_frac": NON_NEGATIVE})
+
+    @classmethod
+    def check_params(cls, p: dict, n_robots: int) -> None:
+        if not 0 <= p["leader_id"] < n_robots:
+            raise ParamError("lft", "leader_id", f"leader_id {p['leader_id']} outside 0..{n_robots - 1}",
+                             f"a robot id 0..{n_robots - 1}")
+        per_robot("lft", "slots", p["slots"], n_robots, "[ahead, left] pair")
+        per_robot("lft", "column_rank", p["column_rank"], n_robots, "rank")
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = robot_defaults(merge_params("lft", params, self.DEFAULTS, _CHOICES), params,
-                           geometry, self.ROBOT_PARAMS)
+        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
         self.cfg = p
         n = n_robots
         if n < 1 or not 0 <= robot_id < n:
             raise ValueError(f"lft: robot id {robot_id} outside 0..{n - 1}")
         self._lid = int(p["leader_id"])
-        if not 0 <= self._lid < n:
-            raise ValueError(f"lft: leader_id {self._lid} outside 0..{n - 1}")
         self.is_leader = robot_id == self._lid
         slots = p["slots"] or None
         if slots is None:
@@ -474,15 +485,11 @@ class Lft(App):
             slots = [None] * n
             for k, j in enumerate(order):
                 slots[j] = base[k]
-        if len(slots) != n or not all(isinstance(s, (list, tuple)) for s in slots):
-            raise ValueError(f"lft: slots needs {n} [ahead, left] pairs")
         lx, ly = slots[self._lid]
         self.slots0 = [(float(s[0]) - lx, float(s[1]) - ly) for s in slots]   # leader at 0
         spacing = float(p["column_spacing_m"])
         ranks = p["column_rank"]
         if ranks:
-            if len(ranks) != n:
-                raise ValueError(f"lft: column_rank needs {n} entries")
             rank = [float(r) for r in ranks]
         else:
             rank, k = [0.0] * n, 0
@@ -534,8 +541,6 @@ class Lft(App):
         self._reverse = bool(p["allow_reverse"])
         self._timeout = float(p["radio_timeout_s"])
         wps = p["waypoints"]
-        if not all(isinstance(w, (list, tuple)) for w in wps):
-            raise ValueError("lft: waypoints must be [x, y] pairs")
         self.path = WaypointPath(wps, bool(p["loop"]), float(p["lookahead_m"]),
                                  float(p["stop_radius_m"]))
         self._v_lead = float(p["leader_speed_mps"])
@@ -590,8 +595,8 @@ class Lft(App):
                     for b in gj:
                         best = min(best, math.hypot(a[0] - b[0], a[1] - b[1]))
         if best < eps:
-            raise ValueError(f"lft: slots violate eq. 9: two slots come {best:.3f} m close "
-                             f"(< slot_min_sep_m = {eps})")
+            raise ParamError("lft", "slot_min_sep_m", f"slots violate eq. 9: two slots come "
+                             f"{best:.3f} m close (< slot_min_sep_m = {eps})")
         return best
 
     # ------------------------------------------------------------------------------ step

@@ -106,7 +106,8 @@ import operator
 import struct
 
 from ..app import App, Command, Observation, radio_items, register, wrap_angle
-from .lft import WaypointPath, merge_params, wedge_slots
+from .lft import WaypointPath, wedge_slots
+from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, per_robot, robot_ids
 
 _TWO_PI = 2.0 * math.pi
 _PACK = struct.Struct("<BBffhhhI")
@@ -197,17 +198,29 @@ class ObserverLf(App):
         "radio_timeout_s": 0.5,         # s, received data older than this expire
         "radio_timestamps": True,       # trust the senders' clocks (lockstep: the host clock)
     }
+    PARAMS = ParamSpec(name, DEFAULTS, choices=_CHOICES, shapes={
+        "offsets": "points", "graph_edges": "pairs", "pinned": "ids", "waypoints": "points"}, ranges={
+        "leader_id": NON_NEGATIVE, "side_m": POSITIVE, "observer_step_max": UNIT,
+        "ctrl_k1": NON_NEGATIVE, "ctrl_k2": NON_NEGATIVE, "v_max_frac": NON_NEGATIVE})
+
+    @classmethod
+    def check_params(cls, p: dict, n_robots: int) -> None:
+        if not 0 <= p["leader_id"] < n_robots:
+            raise ParamError("observer-lf", "leader_id", f"leader_id {p['leader_id']} outside "
+                             f"0..{n_robots - 1}", f"a robot id 0..{n_robots - 1}")
+        per_robot("observer-lf", "offsets", p["offsets"], n_robots, "[dx, dy] pair")
+        robot_ids("observer-lf", "pinned", p["pinned"], n_robots)
+        for e in p["graph_edges"]:
+            robot_ids("observer-lf", "graph_edges", e, n_robots)
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = merge_params("observer-lf", params, self.DEFAULTS, _CHOICES)
+        p = self.validate_params(params, n_robots)
         self.cfg = p
         n = n_robots
         if n < 1 or not 0 <= robot_id < n:
             raise ValueError(f"observer-lf: robot id {robot_id} outside 0..{n - 1}")
         self._lid = lid = int(p["leader_id"])
-        if not 0 <= lid < n:
-            raise ValueError(f"observer-lf: leader_id {lid} outside 0..{n - 1}")
         self.is_leader = robot_id == lid
         offs = p["offsets"]
         if not offs:
@@ -216,8 +229,6 @@ class ObserverLf(App):
             offs = [None] * n
             for k, j in enumerate(order):
                 offs[j] = base[k]
-        if len(offs) != n or not all(isinstance(o, (list, tuple)) for o in offs):
-            raise ValueError(f"observer-lf: offsets needs {n} [dx, dy] pairs")
         lx, ly = offs[lid]
         self.offsets = [(float(o[0]) - lx, float(o[1]) - ly) for o in offs]
         self._leader_frame = p["offset_frame"] == "leader"
@@ -225,9 +236,7 @@ class ObserverLf(App):
         self._graph = None
         if edges:
             self._graph = set()
-            for e in edges:
-                if not (isinstance(e, (list, tuple)) and len(e) == 2):
-                    raise ValueError("observer-lf: graph_edges must be [i, j] pairs")
+            for e in edges:                            # [i, j] robot ids (check_params)
                 i, j = int(e[0]), int(e[1])
                 if i == robot_id and j != robot_id and 0 <= j < n:
                     self._graph.add(j)

@@ -198,7 +198,7 @@ import struct
 
 from .. import formation
 from ..app import App, Command, Observation, radio_items, register, reverse_gear, wrap_angle
-from ..params import merge_params
+from ..params import ANY, NON_NEGATIVE, POSITIVE, UNIT, ParamSpec, between
 
 _TWO_PI = 2.0 * math.pi
 _PACK_E = struct.Struct("<f")      # energy only, 4 bytes
@@ -289,17 +289,24 @@ class RfPolygon(App):
                                         # far from the target [OURS]
         "target_standoff_margin_m": 0.3,  # m, r_0 of "own" = circumradius(n, d) + this [OURS]
     }
+    PARAMS = ParamSpec(name, DEFAULTS, choices=_CHOICES, ranges={
+        "edge_m": POSITIVE, "tension_k": NON_NEGATIVE, "energy_speed_gain": NON_NEGATIVE,
+        "v_max_frac": NON_NEGATIVE, "reverse_hysteresis_rad": between(0.0, math.pi / 2),
+        "safety_k": NON_NEGATIVE, "governor_share": UNIT, "obstacle_k": NON_NEGATIVE,
+        "avoid_k": NON_NEGATIVE, "avoid_a0_nd": NON_NEGATIVE, "avoid_a_step_edges": NON_NEGATIVE,
+        "avoid_a_max_nd": NON_NEGATIVE, "avoid_floor_frac": UNIT, "chirality_k": NON_NEGATIVE,
+        "chirality_min_frac": NON_NEGATIVE, "kick_progress_frac": NON_NEGATIVE,
+        "kick_error_frac": NON_NEGATIVE, "kick_omega_frac": NON_NEGATIVE, "target_k": NON_NEGATIVE,
+        "target_standoff_margin_m": ANY})
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = merge_params(self.name, params, self.DEFAULTS, _CHOICES)
+        p = self.validate_params(params, n_robots)
         self.cfg = p                                   # merged parameters (read only)
         n = n_robots
         d = float(p["edge_m"])
         if n < 1 or not 0 <= robot_id < n:
             raise ValueError(f"rf-polygon: robot id {robot_id} outside 0..{n - 1}")
-        if d <= 0.0:
-            raise ValueError("rf-polygon: edge_m must be > 0")
 
         # Law constants.
         self._k = float(p["tension_k"])
