@@ -8,13 +8,16 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
+import math
 import os
 import random
 import signal
 import sys
 import threading
 
-from .app import Geometry, get_app
+from bus import messages as m
+
+from .app import App, Geometry, get_app
 from .runtime import Runtime
 
 PR_SET_PDEATHSIG = 1
@@ -82,6 +85,47 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def configure(args: argparse.Namespace) -> tuple[Geometry, App]:
+    """The robot's Geometry and its app from the command line; a bad value exits 2 with what is
+    wrong (a firmware started by hand gets the message, not a traceback)."""
+    def bad(msg: str):
+        print(f"python -m firmware_py: error: {msg}", file=sys.stderr, flush=True)
+        raise SystemExit(2)
+    if args.n_robots < 1 or not 0 <= args.robot_id < args.n_robots:
+        bad(f"--robot-id {args.robot_id} must be in 0..--n-robots - 1 ({args.n_robots - 1})")
+    if not (math.isfinite(args.rate) and args.rate > 0):
+        bad(f"--rate must be a finite number > 0, got {args.rate!r}")
+    if not 0 <= args.proximity_beams <= 4 * m.PROXIMITY_MAX_FRAMES:
+        bad(f"--proximity-beams must be in 0..{4 * m.PROXIMITY_MAX_FRAMES}, got {args.proximity_beams}")
+    if not (math.isfinite(args.proximity_range) and args.proximity_range > 0):
+        bad(f"--proximity-range must be a finite number > 0, got {args.proximity_range!r}")
+    try:
+        geometry = Geometry(**_json_table(args.geometry))
+    except (ValueError, TypeError) as exc:
+        bad(f"--geometry: {exc}")
+    try:
+        app_cls = get_app(args.app)
+    except KeyError as exc:
+        bad(f"--app: {exc.args[0]}")
+    try:
+        params = _json_table(args.params)
+        app = app_cls(args.robot_id, args.n_robots, params, geometry,
+                      random.Random(robot_seed(args.seed, args.robot_id)))
+    except ValueError as exc:
+        bad(f"--params: {exc}")
+    return geometry, app
+
+
+def _json_table(text: str) -> dict:
+    try:
+        v = json.loads(text)
+    except ValueError as exc:
+        raise ValueError(f"not JSON: {exc}") from None
+    if not isinstance(v, dict):
+        raise ValueError(f"expected a JSON object, got {text!r}")
+    return v
+
+
 def open_link(args: argparse.Namespace):
     """The robot's internal bus: bundles over zenoh, or frames on a python-can bus."""
     if args.bus == "zenoh":
@@ -105,10 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     if args.die_with_parent is not None:
         die_with_parent(args.die_with_parent)
-    geometry = Geometry(**json.loads(args.geometry))
-    app_cls = get_app(args.app)
-    app = app_cls(args.robot_id, args.n_robots, json.loads(args.params), geometry,
-                  random.Random(robot_seed(args.seed, args.robot_id)))
+    geometry, app = configure(args)
     # SIGTERM / SIGINT are taken by a thread of their own: the loop spends its idle time blocked
     # in the bus's native recv, where a Python signal handler would not run until a message came
     # (a robot whose host died would ignore SIGTERM forever). Blocked before the bus starts its

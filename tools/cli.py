@@ -17,6 +17,7 @@ long); 130 interrupted (the results so far are written).
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -63,14 +64,54 @@ def duration_ms(text: str) -> float:
         raise argparse.ArgumentTypeError(f"not a duration: {text!r} (use e.g. 200ms or 0.2s)") from None
 
 
-def burst_fields(text: str | None) -> dict:
-    if text is None:
-        return {}
+def burst_pair(text: str) -> tuple[float, float]:
+    """'0.05,0.25' -> (0.05, 0.25): the Gilbert-Elliott P (good -> bad) and R (bad -> good); their
+    range is the scenario's to check (faults.radio.ge_p, ge_r)."""
     try:
         p, r = (float(x) for x in text.split(","))
     except ValueError:
-        raise SystemExit(f"shoal: --burst takes P,R (e.g. 0.05,0.25), got {text!r}") from None
-    return {"faults.radio.ge_p": p, "faults.radio.ge_r": r}
+        raise argparse.ArgumentTypeError(f"takes P,R (e.g. 0.05,0.25), got {text!r}") from None
+    return p, r
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0 (argparse type)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1 (argparse type)."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def make_out_dir(path: Path, prog: str = "shoal") -> bool:
+    """Create the results folder (and its parents) before anything starts; False, with the
+    reason on stderr, if it cannot be."""
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"{prog}: --out {path}: cannot create the results folder: {exc.strerror or exc}",
+              file=sys.stderr)
+        return False
+    return True
+
+
+def burst_fields(pair: tuple[float, float] | None) -> dict:
+    if pair is None:
+        return {}
+    return {"faults.radio.ge_p": pair[0], "faults.radio.ge_r": pair[1]}
 
 
 def add_run_args(p: argparse.ArgumentParser) -> None:
@@ -100,7 +141,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--delay", type=duration_ms, help="fixed radio delay, e.g. 200ms or 0.2s")
     g.add_argument("--jitter", type=duration_ms, help="radio delay jitter (uniform +-), e.g. 20ms")
     g.add_argument("--loss", type=float, help="Bernoulli loss probability of each radio copy, e.g. 0.1")
-    g.add_argument("--burst", metavar="P,R", help="Gilbert-Elliott bursts: P good->bad, R bad->good")
+    g.add_argument("--burst", metavar="P,R", type=burst_pair,
+                   help="Gilbert-Elliott bursts: P good->bad, R bad->good")
 
 
 def cmd_run(args: argparse.Namespace, scenario: str) -> int:
@@ -115,6 +157,8 @@ def cmd_run(args: argparse.Namespace, scenario: str) -> int:
     from .launcher import default_out_dir, run_scenario
     from .results import summary
     out = args.out or default_out_dir(sc)
+    if not make_out_dir(out):
+        return EXIT_BAD_INPUT
     print(f"shoal: running {sc.name} ({sc.run.robots} robots, {sc.run.clock}, {sc.run.duration_s:g} s) -> {out}",
           file=sys.stderr)
     progress = Progress(enabled=sys.stderr.isatty() and not args.quiet)
@@ -179,8 +223,9 @@ def main(argv: list[str] | None = None) -> int:
     bench.add_argument("sections", nargs="*", choices=[[], *SECTIONS], default=[], metavar="SECTION",
                        help=f"which to run ({', '.join(SECTIONS)}; default {', '.join(DEFAULT_SECTIONS)})")
     bench.add_argument("--json", action="store_true", help="print the figures as JSON on stdout")
-    bench.add_argument("--realtime-s", type=float, default=REALTIME_CASE[1], help="length of the real-time run")
-    bench.add_argument("--realtime-robots", type=int, nargs="+", help="robot counts for the real-time run (default: the scenario's)")
+    bench.add_argument("--realtime-s", type=positive_float, default=REALTIME_CASE[1], help="length of the real-time run")
+    bench.add_argument("--realtime-robots", type=positive_int, nargs="+",
+                       help="robot counts for the real-time run (default: the scenario's)")
     args = p.parse_args(argv)
     try:
         if args.command == "run":
@@ -199,7 +244,11 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{name:<{width}}  {sc.run.robots:>3} robots  {sc.app.name:<12}  {sc.description}")
             return EXIT_OK
         from .bench import main as bench_main
-        return bench_main(args.sections or DEFAULT_SECTIONS, args.json, args.realtime_s, args.realtime_robots)
+        try:
+            return bench_main(args.sections or DEFAULT_SECTIONS, args.json, args.realtime_s, args.realtime_robots)
+        except ScenarioError as exc:                   # e.g. --realtime-robots beyond run.robots' range
+            print(f"shoal bench: {exc}", file=sys.stderr)
+            return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
 

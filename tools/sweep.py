@@ -734,7 +734,12 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     jobs = args.jobs or default_jobs()
     out_dir = args.out or Path("results") / f"sweep-{name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"shoal sweep: --out {out_dir}: cannot create the sweep folder: {exc.strerror or exc}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     columns = csv_metrics(chosen)
     (out_dir / "sweep.json").write_text(json.dumps({
         "scenario": args.scenario, "name": name,
