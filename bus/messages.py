@@ -331,7 +331,12 @@ class Reassembler:
         self.incomplete = 0
 
     def feed(self, key: int, frag: int, data: bytes) -> bytes | None:
+        """Raises MalformedFrame for a fragment byte whose index is not below its count (the
+        frame is dropped; a message being reassembled is kept)."""
         count = (frag & 7) + 1                              # radio_unfrag, inlined
+        index = (frag >> 3) & 7
+        if index >= count:
+            raise MalformedFrame(f"radio fragment {index} of {count}")
         if count == 1:
             return bytes(data)
         seq = frag >> 6
@@ -343,7 +348,7 @@ class Reassembler:
             cur = (seq, count, [None] * count)
             parts[key] = cur
         got = cur[2]
-        got[(frag >> 3) & 7] = bytes(data)
+        got[index] = bytes(data)
         if None not in got:                                 # every fragment is in (bytes never == None)
             del parts[key]
             return b"".join(got)

@@ -334,6 +334,9 @@ class RadioDriver:
         src = data[0] | data[1] << 8
         frag = data[2]
         count = (frag & 7) + 1
+        index = (frag >> 3) & 7
+        if index >= count:                      # as Reassembler.feed: a fragment past the count
+            raise _Malformed(f"RadioRx: fragment {index} of {count}")
         if count == 1:
             payload = bytes(data[3:])           # one fragment: what Reassembler.feed returns for it
         else:                                   # self._rx.feed(src, frag, data[3:]), inlined
@@ -347,7 +350,7 @@ class RadioDriver:
                 cur = (seq, count, [None] * count)
                 parts[src] = cur
             got = cur[2]
-            got[(frag >> 3) & 7] = bytes(data[3:])
+            got[index] = bytes(data[3:])
             if None in got:
                 return
             del parts[src]

@@ -270,10 +270,18 @@ class Simulator:
                 else:
                     motor.send(self.t_s, (node, msg))
             elif isinstance(msg, m.RadioTx):
-                payload = self._tx_reassembly.feed(i, msg.frag, msg.payload)
-                if payload is not None:              # the radio module sends whole packets
-                    self.counters.radio_broadcasts += 1
-                    self._outbox.append((i, payload))
+                try:
+                    payload = self._tx_reassembly.feed(i, msg.frag, msg.payload)
+                except m.MalformedFrame:             # a fragment index past its count
+                    self.counters.malformed += 1
+                    continue
+                if payload is None:
+                    continue
+                if len(payload) > m.MAX_RADIO_PAYLOAD:   # 8 fragments of 7 bytes: more than a
+                    self.counters.malformed += 1         # radio packet holds (the firmware never
+                    continue                             # sends it; the channel could not carry it)
+                self.counters.radio_broadcasts += 1      # the radio module sends whole packets
+                self._outbox.append((i, payload))
             elif isinstance(msg, m.Telemetry):
                 if msg.index < self.telemetry.shape[1]:
                     self.telemetry[i, msg.index] = msg.value

@@ -359,6 +359,9 @@ def _read_toml(path: Path, label: str) -> dict:
             return tomllib.load(f)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{label}: invalid TOML: {e}") from None
+    except UnicodeDecodeError as e:                 # TOML is UTF-8 text
+        raise ScenarioError(f"{label}: invalid TOML: not UTF-8 text (byte {e.start}: "
+                            f"{e.object[e.start:e.start + 1]!r})") from None
     except OSError as e:
         raise ScenarioError(f"{label}: cannot read: {e.strerror or e}") from None
 
