@@ -53,6 +53,8 @@ class RefReassembler:
 
     def feed(self, key, frag, data):
         seq, index, count = m.radio_unfrag(frag)
+        if index >= count:                  # a fragment past its count: malformed, dropped
+            raise m.MalformedFrame(frag)
         if count == 1:
             return bytes(data)
         cur = self._parts.get(key)
@@ -83,7 +85,10 @@ def ref_ingest_frames(rt, fr):
         elif isinstance(msg, m.Proximity):
             rt.prox.ingest(node, msg)
         elif isinstance(msg, m.RadioRx):
-            rt.radio.ingest(msg)
+            try:
+                rt.radio.ingest(msg)
+            except m.MalformedFrame:
+                rt.malformed += 1
         elif isinstance(msg, (m.PoseXY, m.PoseTheta)):
             rt.pose.ingest(msg)
         elif isinstance(msg, m.GoalReading):
