@@ -359,7 +359,8 @@ PARAMS = [{}, {"goal_from_centroid": False}, {"d_u_m": 0.05}, {"sensing_boundary
           {"lost_behaviour": "wander", "stall_s": 0.2, "stall_target_m": 0.0, "stall_v_mps": 10.0},
           {"slide_along": False, "governor_turn": False, "allow_reverse": False, "lead_straight": False},
           {"unify_sector_half_rad": 3.2, "group_range_frac": 1.5}, {"governor_share": -0.5},
-          {"proximity_robot_tol_m": -0.5}, {"partition": False, "unification": False}]
+          {"proximity_robot_tol_m": 0.0},   # the least the spec allows (a length: >= 0)
+          {"partition": False, "unification": False}]
 
 
 def state(app, cmd):

@@ -17,7 +17,7 @@ def test_a_robot_that_fails_reports_its_exit_code_and_output(tmp_path):
     try:
         proc = sp.spawn(4, ["--robot-id", "4", "--run-id", "x", "--n-robots", "5", "--app", "no-such-app"],
                         tmp_path / "r4.log")
-        assert proc.wait(30) == 1
+        assert proc.wait(30) == 2          # bad input: the firmware's command line
         assert "unknown app 'no-such-app'" in (tmp_path / "r4.log").read_text()
     finally:
         sp.close()
