@@ -16,29 +16,19 @@ from conftest import wait_until
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _sh(cmd: str) -> subprocess.CompletedProcess:
-    return subprocess.run(cmd, shell=True, capture_output=True, text=True)
-
-
 @pytest.fixture
 def other_host():
-    """A network namespace with its own loopback, reachable at 10.K.0.2 from 10.K.0.1 here."""
-    k = 100 + os.getpid() % 100
-    ns, a, b = f"shoal{os.getpid()}", f"sha{os.getpid()}", f"shb{os.getpid()}"
-    made = _sh(f"ip netns add {ns}")
-    if made.returncode:
-        pytest.skip(f"cannot create a network namespace here (ip netns add: {made.stderr.strip()})")
+    """A network namespace with its own loopback, reachable from here (tools.netns)."""
+    from tools.netns import NamespaceError, other_host as make
     try:
-        for cmd in (f"ip link add {a} type veth peer name {b}", f"ip link set {b} netns {ns}",
-                    f"ip addr add 10.{k}.0.1/24 dev {a}", f"ip link set {a} up",
-                    f"ip netns exec {ns} ip addr add 10.{k}.0.2/24 dev {b}",
-                    f"ip netns exec {ns} ip link set {b} up", f"ip netns exec {ns} ip link set lo up"):
-            r = _sh(cmd)
-            assert r.returncode == 0, f"{cmd}: {r.stderr}"
-        yield ns, f"10.{k}.0.1"
+        ctx = make()
+        ns, here, _there = ctx.__enter__()
+    except NamespaceError as exc:
+        pytest.skip(f"cannot create a network namespace here ({exc})")
+    try:
+        yield ns, here
     finally:
-        _sh(f"ip netns del {ns}")
-        _sh(f"ip link del {a}")
+        ctx.__exit__(None, None, None)
 
 
 def shoal(*args):

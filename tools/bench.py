@@ -13,6 +13,9 @@ Sections (each prints its figures as it goes; ``--json`` prints them all as one 
     approach (a scenario without collisions in lockstep should have none in real time).
   * can - polygon on --bus can against the same run on zenoh, and the CAN hub's aggregate
     frame rate with its timing model on.
+  * split - the same lockstep swarm on one host, then with half its robots on a second host
+    (a network namespace with its own router, tools.netns; root needed, else skipped): what the
+    extra routing hop costs, and the round trips of local and remote robots.
   * startup - one robot process: spawn to its liveliness token and its resident memory
     (median of 5); and the 120-robot run's join time and total resident memory (RSS summed,
     and PSS, which counts shared pages once).
@@ -203,6 +206,77 @@ def can_section(say=print) -> dict:
     return row
 
 
+SPLIT_CASE = ("polygon", 8, 30.0)
+
+
+def _run_cli(*args: str, on_started=None, timeout_s: float = 600.0) -> dict:
+    """``shoal run ARGS`` in a process of its own; its metrics.json. ``on_started(lines)`` is
+    called once it prints that it waits for remote robots."""
+    import threading
+    with tempfile.TemporaryDirectory() as tmp:
+        p = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", *args, "--quiet", "--no-record",
+                              "--out", f"{tmp}/o"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        lines: list[str] = []
+        reader = threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True)
+        reader.start()
+        try:
+            if on_started is not None:
+                if not _wait(lambda: any("shoal robots --connect" in l for l in lines), 60):
+                    raise RuntimeError("the run never asked for remote robots:\n" + "".join(lines))
+                on_started()
+            p.wait(timeout_s)
+        finally:
+            p.kill()
+        reader.join(5)
+        path = Path(tmp) / "o" / "metrics.json"
+        if not path.is_file():
+            raise RuntimeError("the run wrote no metrics:\n" + "".join(lines))
+        return json.loads(path.read_text())
+
+
+def split_section(say=print) -> dict:
+    """The same lockstep swarm on one host, then with half its robots on a second "host" (a
+    network namespace, tools.netns) behind a router of its own: what the extra routing hop costs."""
+    from .netns import NamespaceError, other_host
+    name, robots, duration = SPLIT_CASE
+    base = ["--robots", str(robots), "--duration", str(duration)]
+    one = _run_cli(name, *base)
+    try:
+        with other_host() as (ns, here, _there):
+            port = 17000 + os.getpid() % 1000
+            remote = f"{robots // 2}-{robots - 1}"
+            holder: list = []
+
+            def start_remote() -> None:
+                holder.append(subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "tools.cli", "robots",
+                                                "--connect", f"tcp/{here}:{port}", "--logs", tempfile.mkdtemp()],
+                                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+            try:
+                two = _run_cli(name, *base, "--listen", f"tcp/{here}:{port}", "--remote", remote, on_started=start_remote)
+            finally:
+                for p in holder:
+                    p.kill()
+                    p.wait()
+    except NamespaceError as exc:
+        say(f"split: skipped, no second host here ({exc})")
+        return {"skipped": str(exc)}
+    row = {"scenario": name, "robots": robots, "remote": remote, "one_host": one["robot_ticks_per_s"],
+           "split": two["robot_ticks_per_s"], "ratio": two["robot_ticks_per_s"] / one["robot_ticks_per_s"],
+           "same_trajectory": one["trajectory_sha256"] == two["trajectory_sha256"],
+           "rtt_ms_local": _median(two["rtt_ms"]["by_robot_median"][: robots // 2]),
+           "rtt_ms_remote": _median(two["rtt_ms"]["by_robot_median"][robots // 2:]),
+           "rtt_ms_one_host": one["rtt_ms"]["median"]}
+    say(f"split: {name} with {robots} robots, lockstep: one host {row['one_host']:.0f} robot-ticks/s, robots {remote} "
+        f"on a second host {row['split']:.0f} (ratio {row['ratio']:.2f}); round trip median: local "
+        f"{row['rtt_ms_local']:.2f} ms, remote {row['rtt_ms_remote']:.2f} ms"
+        f"{'' if row['same_trajectory'] else '  (TRAJECTORIES DIFFER)'}")
+    return row
+
+
+def _median(xs) -> float:
+    return statistics.median(x for x in xs if x is not None)
+
+
 def robot_process_figures(samples: int = 5, forked: bool = False) -> tuple[float, float]:
     """(median start-up time to liveliness token in ms, median RSS in MB) of one firmware process:
     ``python -m firmware_py`` (as a user starts one by hand), or forked from the spawner (as the
@@ -251,7 +325,7 @@ def startup_section(say=print) -> dict:
     return {"robot_startup_ms": ms, "robot_rss_mb": mb, "forked_startup_ms": fms, "forked_rss_mb": fmb}
 
 
-SECTIONS = ("lockstep", "realtime", "quality", "can", "startup", "recording")
+SECTIONS = ("lockstep", "realtime", "quality", "can", "startup", "recording", "split")
 DEFAULT_SECTIONS = ("lockstep", "realtime", "can", "startup")     # quality and recording on request
 
 
@@ -269,6 +343,8 @@ def main(sections=DEFAULT_SECTIONS, as_json: bool = False, realtime_s: float = R
         out["can"] = can_section(say=say)
     if "startup" in sections:
         out["startup"] = startup_section(say=say)
+    if "split" in sections:
+        out["split"] = split_section(say=say)
     if "recording" in sections:                       # tools.bench_watch: recording on against off
         from .bench_watch import recording_section
         out["recording"] = recording_section(say=say)
