@@ -56,6 +56,22 @@ _INF = math.inf
 _log = math.log
 
 
+
+def _arbitrate(nodes, t: float):
+    """Arbitration at instant ``t``: the head frame queued by then that wins (lowest order:
+    id, then arrival), and the earliest enqueue time of a head frame still to come."""
+    best = None
+    earliest = _INF
+    for node in nodes:
+        if node.txq:
+            f = node.txq[0]
+            if f.enq <= t:
+                if best is None or f.order < best.order:
+                    best = f
+            elif f.enq < earliest:
+                earliest = f.enq
+    return best, earliest
+
 class CanFrame(NamedTuple):
     """A frame as an endpoint receives it. ``timestamp``: end of its transmission (monotonic
     seconds on a wall-clock hub, emulated seconds on an emulated one)."""
@@ -460,16 +476,7 @@ class Channel:
                 self.bus_free = cur.end
                 self._complete(cur, now)
             t = self.bus_free
-            best = None
-            earliest = _INF
-            for node in nodes:
-                if node.txq:
-                    f = node.txq[0]
-                    if f.enq <= t:
-                        if best is None or f.order < best.order:
-                            best = f
-                    elif f.enq < earliest:
-                        earliest = f.enq
+            best, earliest = _arbitrate(nodes, t)
             if best is None:
                 if earliest == _INF:
                     self.hub._notify_idle()
@@ -558,16 +565,7 @@ class Channel:
                         self.bits += bits
                     continue
                 t = self.bus_free                  # several: the lowest id among the head frames
-                best = None
-                earliest = _INF
-                for node in nodes:
-                    if node.txq:
-                        f = node.txq[0]
-                        if f.enq <= t:
-                            if best is None or f.order < best.order:
-                                best = f
-                        elif f.enq < earliest:
-                            earliest = f.enq
+                best, earliest = _arbitrate(nodes, t)
                 if best is None:
                     t = earliest
                     for node in nodes:
