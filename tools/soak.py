@@ -75,7 +75,13 @@ def growth(first: float, last: float) -> float:
 
 
 def report(samples: list[dict], warmup_s: float) -> dict:
-    steady = [s for s in samples if s["t_s"] >= warmup_s] or samples
+    """Growth from the first sample after the warm-up to the last one taken while the robots
+    ran (a sample taken as they exit at the end of the run does not count)."""
+    most = max((len(s["robots_rss_kb"]) for s in samples), default=0)
+    running = [s for s in samples if most and len(s["robots_rss_kb"]) >= 0.9 * most]
+    steady = [s for s in running if s["t_s"] >= warmup_s] or running
+    if len(steady) < 2:
+        return {"samples": len(steady), "goal_met": False, "error": "fewer than two samples while the robots ran"}
     a, b = steady[0], steady[-1]
     robot_growth = {rid: growth(a["robots_rss_kb"][rid], b["robots_rss_kb"][rid])
                     for rid in a["robots_rss_kb"] if rid in b["robots_rss_kb"] and a["robots_rss_kb"][rid]}
@@ -123,8 +129,11 @@ def main(argv: list[str] | None = None) -> int:
                                on_joined=sampler.on_joined, on_tick=sampler.on_tick)
     finally:
         sampler.stop()
-    rep = report(sampler.samples, a.warmup)
     print(summary(outcome.metrics, outcome.out_dir))
+    if a.json:                                   # the samples first: they are what a soak costs
+        a.json.write_text(json.dumps({"samples": sampler.samples}, indent=1) + "\n")
+    rep = report(sampler.samples, a.warmup)
+    rep["robots_lost_and_back"] = [len(outcome.metrics["robots_died"]), len(outcome.metrics["robots_rejoined"])]
     print(json.dumps(rep, indent=2))
     if a.json:
         a.json.write_text(json.dumps({"report": rep, "samples": sampler.samples}, indent=1) + "\n")
