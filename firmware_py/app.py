@@ -6,14 +6,12 @@ observe-then-act order). Standard library only: this runs on the robot.
 """
 from __future__ import annotations
 
-import math
 import operator
 import random
 from dataclasses import dataclass, field
 
+from .control.angles import reverse_gear, wrap_angle  # noqa: F401  (part of the app contract)
 from .params import ParamSpec
-
-_TWO_PI = 2.0 * math.pi
 
 
 @dataclass(slots=True)
@@ -69,27 +67,6 @@ class Command:
     v_mps: float = 0.0
     omega_rad_s: float = 0.0
     radio: bytes | None = None
-
-
-def wrap_angle(a: float) -> float:
-    """An angle in rad wrapped to (-pi, pi]."""
-    a = math.fmod(a + math.pi, _TWO_PI)
-    if a <= 0.0:
-        a += _TWO_PI
-    return a - math.pi
-
-
-def reverse_gear(direction: int, heading: float, threshold: float) -> tuple[int, float]:
-    """Forward (+1) or reverse (-1) gear toward a goal at ``heading`` (rad, robot frame), with
-    hysteresis: switch to reverse once the goal is more than ``threshold`` (the sine of the
-    hysteresis angle) behind the 90-degree line, back to forward once it is that far ahead.
-    Returns the gear and the heading error to turn by (toward the goal, or away in reverse)."""
-    fwd = math.cos(heading)
-    if direction > 0 and fwd < -threshold:
-        direction = -1
-    elif direction < 0 and fwd > threshold:
-        direction = 1
-    return direction, heading if direction > 0 else wrap_angle(heading - math.pi)
 
 
 def radio_items(radio, n_robots: int, robot_id: int):

@@ -27,6 +27,7 @@ from bus.frames import BundleWriter, Frame, unpack
 from bus.robot_link import RobotLink
 
 from .app import App, Command, Geometry, Observation
+from .control.drive import capped_wheels
 from .drivers import ClockDriver, GoalDriver, PoseDriver, ProximityDriver, RabDriver, RadioDriver, WheelDriver
 
 _MALFORMED = m.MalformedFrame
@@ -39,14 +40,7 @@ HOST_JOIN_TIMEOUT_S = 30.0
 def twist_to_wheels(v_mps: float, omega_rad_s: float, g: Geometry) -> tuple[float, float]:
     """Body twist -> (left, right) wheel speeds in rad/s, scaled down together (keeping the
     curvature) when one would exceed the wheel's maximum speed."""
-    half = 0.5 * g.axle_m * omega_rad_s
-    left = (v_mps - half) / g.wheel_radius_m
-    right = (v_mps + half) / g.wheel_radius_m
-    peak = max(abs(left), abs(right))
-    if peak > g.max_wheel_speed_rad_s:
-        scale = g.max_wheel_speed_rad_s / peak
-        left, right = left * scale, right * scale
-    return left, right
+    return capped_wheels(v_mps, omega_rad_s, g.wheel_radius_m, 0.5 * g.axle_m, g.max_wheel_speed_rad_s)
 
 
 def _check_clear_errors(data: bytes) -> None:

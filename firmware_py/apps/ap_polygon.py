@@ -98,39 +98,18 @@ Parameters shared with rf-polygon keep its names and defaults.
 from __future__ import annotations
 
 import math
-import struct
 
-from .. import formation
 from ..app import App, Command, Observation, radio_items, register
-from .flores import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params, finite_pose
+from ..control import TWO_PI, beam_trig, formation
+from ..control.avoid import hits_robot, keep_right
+from ..control.consensus import majority, mirror_pull, total_energy, turn_sign
+from ..control.drive import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params
+from ..control.radio import decode_state, encode_state, finite_pose
 from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, robot_defaults
 
-_TWO_PI = 2.0 * math.pi
 _TINY = 1e-12
-_F32_MAX = 3.0e38
-AP_TAG = 0x41                               # "A"
-_PACK = struct.Struct("<Bfff")              # tag, x_m, y_m, E_local: 13 bytes
 _KIND_NONE, _KIND_ADJ, _KIND_DIAG = formation.KIND_NONE, formation.KIND_ADJ, formation.KIND_DIAG
 _CHOICES = {"target_ref": ("closest", "centroid")}
-
-
-def encode_state(x: float, y: float, energy: float) -> bytes | None:
-    """The 13-byte broadcast (7.), or None when a value does not fit a float32."""
-    if max(abs(x), abs(y)) > _F32_MAX:
-        return None
-    return _PACK.pack(AP_TAG, x, y, min(energy, _F32_MAX))
-
-
-def decode_state(payload) -> tuple[float, float, float] | None:
-    """(x, y, E_local) from a broadcast, or None when malformed."""
-    if not isinstance(payload, (bytes, bytearray)) or len(payload) != _PACK.size:
-        return None
-    tag, x, y, e = _PACK.unpack(payload)
-    if tag != AP_TAG or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(e)):
-        return None
-    if e < 0.0:
-        return None
-    return x, y, e
 
 
 @register
@@ -230,7 +209,7 @@ class ApPolygon(App):
         self.avoid = formation.ActivationDistance(p, n, d)   # d_a and its adaptation (rf-polygon's)
         self._chir = avoidance and bool(p["chirality"]) and n >= 4
         self._k_c = float(p["chirality_k"])
-        self._chir_min = float(p["chirality_min_frac"]) * math.sin(_TWO_PI / n) if n >= 4 else 0.0
+        self._chir_min = float(p["chirality_min_frac"]) * math.sin(TWO_PI / n) if n >= 4 else 0.0
 
         self._rx_x = [0.0] * n
         self._rx_y = [0.0] * n
@@ -360,8 +339,9 @@ class ApPolygon(App):
             tx, ty = self._target_term(n)
             bx += c * tx + s * ty
             by += -s * tx + c * ty
-        if valid:
-            bx, by = self._keep_right_of(bx, by, valid)
+        if valid:                                       # jam resolution of 5. (rf-polygon's)
+            bx, by = keep_right(bx, by, self._nb_x, self._nb_y, valid, self._safety,
+                                self.drive.contact, self._keep_right)
         norm = math.hypot(bx, by)
         if norm > self._v_max:
             bx *= self._v_max / norm
@@ -369,7 +349,7 @@ class ApPolygon(App):
         v, w = drive.finish(bx, by / self._ell, dt)
 
         # --- energies and the d_a adaptation (4.) -------------------------------------------
-        e_tot = self._total_energy(t_s, e_loc)
+        e_tot = total_energy(e_loc, self._rx_e, self._rx_t, t_s - self._timeout)
         self.avoid.update(e_tot, inside, dt, adapt=self._links)
         self.e_local = e_loc
         self.e_total = e_tot
@@ -384,70 +364,21 @@ class ApPolygon(App):
         px, py, known = self._px, self._py, self._known
         if not (known[a] and known[b] and known[j]):
             return 0
-        ax, ay = px[a] - px[j], py[a] - py[j]
-        bx, by = px[b] - px[j], py[b] - py[j]
-        den = math.hypot(ax, ay) * math.hypot(bx, by)
-        if den < _TINY:
-            return 0
-        turn = (bx * ay - by * ax) / den
-        if turn > self._chir_min:
-            return 1
-        if turn < -self._chir_min:
-            return -1
-        return 0
+        return turn_sign(px[a] - px[j], py[a] - py[j], px[b] - px[j], py[b] - py[j], self._chir_min)
 
     def _chirality(self) -> tuple[float, float]:
         """Majority of the signs, and the pull to the mirror position if ours disagrees."""
         n = self.n_robots
         me = self.robot_id
-        total = first = sig = 0
-        for j in range(n):
-            sj = self._turn(j)
-            if j == me:
-                sig = sj                                 # = self._turn(me) (a function of the positions)
-            if sj:
-                total += sj
-                if not first:
-                    first = sj
-        major = 1 if total > 0 else (-1 if total < 0 else first)
-        self.sigma = sig
-        self.majority = major
+        signs = [self._turn(j) for j in range(n)]
+        self.sigma = sig = signs[me]
+        self.majority = major = majority(signs)
         if not sig or not major or sig == major:
             return 0.0, 0.0
         a, b = (me - 1) % n, (me + 1) % n
-        x, y = self._px[me], self._py[me]
-        ax, ay = self._px[a] - x, self._py[a] - y
-        ex, ey = self._px[b] - self._px[a], self._py[b] - self._py[a]
-        ee = ex * ex + ey * ey
-        if ee < _TINY:
-            return 0.0, 0.0
-        t = -(ax * ex + ay * ey) / ee                    # foot F of the perpendicular from x_i
-        fx, fy = ax + t * ex, ay + t * ey                # F - x_i; mirror q - x_i = 2 (F - x_i)
-        return 4.0 * self._k_c * fx, 4.0 * self._k_c * fy
-
-    def _keep_right_of(self, ux: float, uy: float, count: int) -> tuple[float, float]:
-        """Jam resolution of 5. (rf-polygon's): inside safety_m, the part a > 0 of u that
-        drives toward robot j is removed in proportion lam = (safety - r) / (safety - r_c),
-        r_c = 2 body + clearance, and keep_right * lam * a is added to the right of e_j."""
-        safety = self._safety
-        span = safety - self.drive.contact
-        bias = self._keep_right
-        nb_x, nb_y = self._nb_x, self._nb_y
-        for q in range(count):
-            x, y = nb_x[q], nb_y[q]
-            r = math.hypot(x, y)
-            if r >= safety:
-                continue
-            lam = (safety - r) / span if span > 0.0 else 1.0
-            if lam > 1.0:
-                lam = 1.0
-            cx, cy = x / r, y / r
-            a = ux * cx + uy * cy
-            if a > 0.0:
-                la = lam * a
-                ux += la * (bias * cy - cx)
-                uy -= la * (bias * cx + cy)
-        return ux, uy
+        px, py = self._px, self._py
+        pull = mirror_pull(px[a] - px[me], py[a] - py[me], px[b] - px[a], py[b] - py[a], self._k_c)
+        return pull if pull is not None else (0.0, 0.0)
 
     def _obstacles(self, obs: Observation, valid: int) -> tuple[float, float]:
         """Obstacle term of 2. in the body frame; adds governor constraints for the hits."""
@@ -457,8 +388,7 @@ class ApPolygon(App):
         kb = len(prox)
         if kb != self._beam_k:
             self._beam_k = kb
-            self._beam_c = [math.cos(_TWO_PI * i / kb) for i in range(kb)]
-            self._beam_s = [math.sin(_TWO_PI * i / kb) for i in range(kb)]
+            self._beam_c, self._beam_s = beam_trig(kb)
         lim = self._R
         pmax = obs.proximity_max_m
         if 0.0 < pmax < lim:
@@ -476,7 +406,7 @@ class ApPolygon(App):
                 rho = 0.0
             if self._ignore_robots and valid:
                 hx, hy = (body + rho) * bc[b], (body + rho) * bs[b]
-                if any((hx - nb_x[q]) ** 2 + (hy - nb_y[q]) ** 2 < reach2 for q in range(valid)):
+                if hits_robot(hx, hy, nb_x, nb_y, valid, reach2):
                     continue
             f = 2.0 * self._k_o * (rho - self._R)
             ox += f * bc[b]
@@ -530,12 +460,3 @@ class ApPolygon(App):
                 continue
             self._rx_x[src], self._rx_y[src], self._rx_e[src] = st
             self._rx_t[src] = obs.t_s
-
-    def _total_energy(self, t_s: float, e_local: float) -> float:
-        """E_tot = (own E_local + fresh received E_local) / 2."""
-        total = e_local
-        cutoff = t_s - self._timeout
-        for j in range(self.n_robots):
-            if j != self.robot_id and self._rx_t[j] >= cutoff:
-                total += self._rx_e[j]
-        return 0.5 * total

@@ -92,17 +92,14 @@ from __future__ import annotations
 
 import math
 import operator
-import struct
 
-from ..app import App, Command, Geometry, Observation, radio_items, register
-from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, robot_defaults
+from ..app import App, Command, Observation, radio_items, register
+from ..control.drive import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params
+from ..control.radio import decode_pose, encode_pose, finite_pose
+from ..params import POSITIVE, ParamError, ParamSpec, robot_defaults
 
 _S3 = math.sqrt(3.0)
-_F32_MAX = 3.0e38
 _CHOICES = {"saturation": ("tanh", "sat")}
-
-POSE_TAG = 0x46                            # "F"
-_POSE = struct.Struct("<Bfff")             # tag, x_m, y_m, theta_rad: 13 bytes
 
 SEED_NEIGHBOURS = [[2], [0, 2], [0, 3], [1]]
 SEED_OFFSETS = [
@@ -111,157 +108,6 @@ SEED_OFFSETS = [
     [[-0.5, _S3 / 2.0], [0.5, _S3 / 2.0]],                 # R3 <- R1, R4: c_13, c_43
     [[-0.5, -1.0 / (2.0 * _S3)]],                          # R4 <- R2: c_24
 ]
-
-
-def finite_pose(pose) -> tuple[float, float, float] | None:
-    """(x, y, theta) as floats if ``pose`` is three finite numbers, else None."""
-    try:
-        x, y, th = pose
-        x, y, th = float(x), float(y), float(th)
-    except (TypeError, ValueError):
-        return None
-    if math.isfinite(x) and math.isfinite(y) and math.isfinite(th):
-        return x, y, th
-    return None
-
-
-def encode_pose(x: float, y: float, theta: float) -> bytes | None:
-    """The 13-byte pose broadcast, or None when a value does not fit a float32."""
-    if max(abs(x), abs(y), abs(theta)) > _F32_MAX:
-        return None
-    return _POSE.pack(POSE_TAG, x, y, theta)
-
-
-def decode_pose(payload) -> tuple[float, float, float] | None:
-    """(x, y, theta) from a pose broadcast, or None when malformed."""
-    if not isinstance(payload, (bytes, bytearray)) or len(payload) != _POSE.size:
-        return None
-    tag, x, y, th = _POSE.unpack(payload)
-    if tag != POSE_TAG:
-        return None
-    return finite_pose((x, y, th))
-
-
-class Drive:
-    """Body twist -> feasible twist for a differential drive: wheel cap, closing-speed
-    governor, wheel slew limit (flores docstring 5.). One instance per robot (it remembers the
-    last wheel set-points). Standard library only."""
-
-    def __init__(self, geometry: Geometry, wheel_speed_frac: float = 1.0,
-                 governor: bool = True, clearance_m: float = 0.04, share: float = 0.5,
-                 brake_accel_mps2: float = 1.5, brake_lag_s: float = 0.15,
-                 wheel_accel_rad_s2: float = 25.0) -> None:
-        self.r_w = geometry.wheel_radius_m
-        self.half_axle = 0.5 * geometry.axle_m
-        self.wheel_max = wheel_speed_frac * geometry.max_wheel_speed_rad_s
-        self.governor = governor
-        self.contact = 2.0 * geometry.body_radius_m + clearance_m
-        self.clearance = clearance_m
-        self.share = share
-        self.brake = max(brake_accel_mps2, 1e-9)
-        self.brake_lag = max(brake_lag_s, 0.0)
-        self.wheel_acc = wheel_accel_rad_s2
-        self.wl = self.wr = 0.0                       # last commanded wheel set-points, rad/s
-        self.v_fwd = self.v_back = math.inf           # this tick's governor caps, m/s
-        self.lag = 0.0
-        self.saturated = self.governed = False
-
-    def begin(self, dt: float) -> None:
-        """Start a tick: clear the governor caps."""
-        self.v_fwd = self.v_back = math.inf
-        self.lag = (dt if dt > 0.0 else 0.0) + self.brake_lag
-
-    def constrain(self, cos_dir: float, gap_m: float) -> None:
-        """Something lies in body direction with cosine ``cos_dir`` (to the heading) at ``gap_m``
-        (the distance the robot may still close in): cap the speed toward it."""
-        if not self.governor or abs(cos_dir) < 1e-9:
-            return
-        if gap_m <= 0.0:
-            cap = 0.0
-        else:
-            a = self.brake
-            lag = self.lag
-            cap = a * (math.sqrt(lag * lag + 2.0 * self.share * gap_m / a) - lag) / abs(cos_dir)
-        if cos_dir > 0.0:
-            if cap < self.v_fwd:
-                self.v_fwd = cap
-        elif cap < self.v_back:
-            self.v_back = cap
-
-    def constrain_robot(self, range_m: float, cos_dir: float) -> None:
-        """A robot body at centre distance range_m: gap = range - 2 body - clearance."""
-        self.constrain(cos_dir, range_m - self.contact)
-
-    def finish(self, v: float, w: float, dt: float) -> tuple[float, float]:
-        """The twist (v m/s, w rad/s) to command: capped, governed, slewed."""
-        r, h = self.r_w, self.half_axle
-        top = max(abs(v - h * w), abs(v + h * w)) / r
-        self.saturated = top > self.wheel_max
-        if self.saturated:
-            k = self.wheel_max / top
-            v *= k
-            w *= k
-        self.governed = v > self.v_fwd or -v > self.v_back
-        v = self._govern(v)
-        if self.wheel_acc > 0.0:
-            wl, wr = self._slew(v, w, dt)
-            vs = 0.5 * r * (wl + wr)
-            cap = self._govern(vs)
-            if abs(cap) < abs(vs) - 1e-9:
-                # The slew kept more speed toward something than the governor allows: spend
-                # the whole budget on braking, hold the old turn rate.
-                wl, wr = self._slew(cap, r * (self.wr - self.wl) / (2.0 * h), dt)
-        else:
-            wl, wr = (v - h * w) / r, (v + h * w) / r
-        self.wl, self.wr = wl, wr
-        return 0.5 * r * (wl + wr), r * (wr - wl) / (2.0 * h)
-
-    def _govern(self, v: float) -> float:
-        if v > self.v_fwd:
-            return self.v_fwd
-        if -v > self.v_back:
-            return -self.v_back
-        return v
-
-    def _slew(self, v: float, w: float, dt: float) -> tuple[float, float]:
-        """Wheel set-points for (v, w), moved from the last ones by at most wheel_acc * dt,
-        both wheels by the same fraction (the body keeps the commanded curvature)."""
-        wl = (v - self.half_axle * w) / self.r_w
-        wr = (v + self.half_axle * w) / self.r_w
-        dl, dr = wl - self.wl, wr - self.wr
-        step = max(abs(dl), abs(dr))
-        lim = self.wheel_acc * (dt if dt > 0.0 else 0.0)
-        if step > lim:
-            f = lim / step
-            wl, wr = self.wl + f * dl, self.wr + f * dr
-        return wl, wr
-
-
-def drive_from_params(p: dict, geometry: Geometry) -> Drive:
-    """A ``Drive`` configured from the drive parameters both apps share."""
-    return Drive(geometry, float(p["wheel_speed_frac"]), bool(p["governor"]),
-                 float(p["clearance_m"]), float(p["governor_share"]),
-                 float(p["brake_accel_mps2"]), float(p["brake_lag_s"]),
-                 float(p["wheel_accel_rad_s2"]))
-
-
-DRIVE_ROBOT_PARAMS = {"wheel_accel_rad_s2": "max_wheel_accel_rad_s2"}   # the robot's own: App.ROBOT_PARAMS
-
-
-DRIVE_RANGES = {"wheel_speed_frac": NON_NEGATIVE, "governor_share": UNIT}   # the drive's own rules
-
-DRIVE_DEFAULTS: dict = {
-    "wheel_speed_frac": 1.0,          # 1, wheel speed limit / geometry's maximum
-    "governor": True,                 # cap the closing speed toward robots (5.)
-    "clearance_m": 0.04,              # m, rim-to-rim gap the governor keeps
-    "governor_share": 0.5,            # 1, fraction of a gap this robot may use up
-    "brake_accel_mps2": 1.5,          # m/s^2, braking the governor assumes (hostsim's
-                                      # wheels: 25 rad/s^2 * 0.06 m)
-    "brake_lag_s": 0.15,              # s, added to the period before braking counts (motor
-                                      # lag 0.05 s and margin; rf-polygon's value)
-    "wheel_accel_rad_s2": 25.0,       # rad/s^2, slew limit of the wheel set-points (default:
-                                      # the robot's Geometry.max_wheel_accel_rad_s2); 0: off
-}
 
 
 @register

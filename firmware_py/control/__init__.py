@@ -1,0 +1,17 @@
+"""The control library every app is built on (standard library only, it runs on the robot):
+
+* ``angles``: TWO_PI, wrap_angle, reverse_gear, beam directions;
+* ``drive``: twist <-> wheels, the wheel cap that keeps the curvature, the braking governor,
+  the slew limit, and ``Drive`` that chains them;
+* ``avoid``: keep-right jam resolution, proximity hits on a seen robot;
+* ``consensus``: total energy from the radio, the chirality vote and mirror pull;
+* ``formation``: the seed-000 polygon's graph and its false-formation adaptation;
+* ``paths``: waypoint pursuit and the wedge slots;
+* ``radio``: each app's radio payload codec on the message catalogue's scales.
+
+Apps import only ``firmware_py.app``, ``firmware_py.params`` and this package.
+"""
+from __future__ import annotations
+
+from . import angles, avoid, consensus, drive, formation, paths, radio  # noqa: F401
+from .angles import HALF_PI, PI, TWO_PI, beam_trig, reverse_gear, wrap_angle  # noqa: F401
