@@ -1,139 +1,24 @@
-"""lft: seed 001's leader-follower Laplacian formation with Local Formation Transformation.
+"""lft: seed 001's leader-follower formation with the LFT transformation and a dynamic window.
 
-Wasik et al. (ALGORITHMS.md "Seed 001"). Robot ``leader_id`` (0) drives a waypoint path; every
-other robot is a follower that keeps its slot of the formation from the range c_ij and bearing
-alpha_ij of its neighbours (in its own frame: 0 ahead, +pi/2 left), never from a pose. Slots s_i
-are (ahead, left) offsets in the leader's frame, s_leader = (0, 0); b_ij = s_j - s_i is the bias
-of eq. 3 (the seed's "desired inter-robot distances in the leader's reference frame"). Tags:
-[SEED] from the seed text, [OURS] our choice, with the reason.
-
-1. Relative heading [OURS; the seed's robots had every pose from self-localisation]. Each robot
-   broadcasts the bearings it measures (6.). With alpha_ij what i sees of j and alpha_ji what j
-   sees of i at the same tick,
-
-       phi_j - phi_i = wrap(alpha_ij - alpha_ji + pi).
-
-   j's bearings arrive one tick late, so i pairs them with its own bearings of the previous
-   tick and propagates by (omega_j - omega_i) dt, both turn rates being the commands of that
-   tick (j broadcasts its own); a first-order circular filter (heading_filter, 1 = none)
-   smooths the result, and the estimate is dead-reckoned between receptions and expires after
-   radio_timeout_s. psi = phi_L - phi_i comes from the leader directly when it is a neighbour,
-   else from the neighbour with the fewest hops to it: psi = (phi_j - phi_i) + psi_j, psi_j
-   being its broadcast estimate. A follower with no psi yet stands still.
-
-2. Formation control [SEED eqs. 3-4], in the follower's frame, biases rotated from the
-   leader's frame by R(psi) (ALGORITHMS.md's alignment-free form):
-
-       cbar_i = 1/(Delta_i + 1) * sum_j w_ij (c_ij e(alpha_ij) - R(psi) b_ij)
-       u_i = K_u (cbar_i + kappa_i l (e(psi) - e_x)) + f (v_L e(psi) + omega_L J R(psi) s_i)
-
-   e(a) = (cos a, sin a), J = rotation by +pi/2, kappa_i = sum_j w_ij / (Delta_i + 1).
-   Weights [OURS; the seed cites ref. [13] for w_fl(c_iL) increasing, w_ff(c_iL) decreasing]:
-
-       w_fl = w_lo + (w_hi - w_lo) sig((c_iL - |s_i| - m) / h),   w_ff = w_lo + w_hi - w_fl
-
-   with sig the logistic function (so a far follower runs to the leader first, a near one
-   shapes up with the others). f = feedforward [OURS, default 0 as in the seed]: the velocity
-   of the slot from the leader's broadcast twist, which removes the lag a proportional law
-   has behind a moving leader.
-
-3. Differential drive [OURS; the seed's robots are holonomic]. u_i drives the off-axis point
-   P_i = p_i + l h_i (l = offaxis_m ahead of the centre): P's velocity is (v, l omega) in the
-   body frame, so v = u_x, omega = u_y / l make P move exactly with u_i. The kappa l term of
-   2. puts P's target at slot + l e(psi), so that a follower aligned with the leader has its
-   centre on its slot. u_i is first limited to V_MAX keeping its direction: P's turn loop has
-   the gain |u| / l, and an unbounded |u| (a follower metres behind) makes it overshoot at
-   10 Hz. Heading alignment [SEED eq. 5] is added when the formation is nearly still (a
-   moving diff-drive's heading must follow its velocity):
-
-       omega_ref = u_y / l + lam K_phi wrap(psi),   lam = max(0, 1 - |u| / align_speed_mps)
-
-4. Local Formation Transformation [SEED eqs. 10-11; eta and the constants OURS]. Every
-   lft_period_s (T = 100 ms) a follower measures an obstacle density
-
-       eta_raw = max(eta_fwd, eta_back),
-
-   eta_fwd the fraction of the proximity beams within +-fov_angle_rad / 2 of its heading that
-   hit an obstacle closer than fov_range_m (gamma) from the rim; eta_back the same fraction
-   over the beams toward its default slot, counting hits closer than that slot's distance plus
-   a body radius (the seed: "when eta -> 1 the robot queries the area around the desired place
-   in the formation to return there when it is safe", slot_query). Beam hits on a visible robot
-   are not obstacles. eta follows eta_raw through a first-order filter, faster up than down
-   (eta_tau_rise_s, eta_tau_fall_s), and moves the slot (lat = "left", lon = "ahead"; the
-   seed's x is our lateral axis, its y our longitudinal one):
-
-       lat(eta) = lat_0 (1 - S(eta)),   S(eta) = sig(k1 (eta - k2))           (seed: psi^x)
-       lon(eta) = lon_0 + (lon_col - lon_0) eta                                (seed: psi^y)
-
-   lon_col = -column_spacing_m * rank is the follower's place in the column behind the leader
-   (psi_i(1)). The seed prints "(psi_i(0) - |b^y|) eta + b^y" in the bracket of psi^y; that
-   cannot be (at eta = 0 it gives |b^y|, not b^y), so we read it as ALGORITHMS.md does:
-   sign(b^y) [(|psi(1)| - |b^y|) eta + |b^y|], equal to our form when lon_0 and lon_col have
-   one sign (ours also works for lon_0 = 0). With lft_normalise (default) S is rescaled to
-   S(0) = 0 and S(1) = 1 exactly (the seed's raw sigmoid leaves 0.7 % of the offset at both
-   ends for k1 = 10, k2 = 0.5). The slot moves toward this target at most bias_rate_mps (the
-   seed's Remark 2: slow against the consensus). The new slot is broadcast and neighbours use
-   it in b_ij [SEED]. Remark 1 [SEED eq. 9]: __init__ checks that every pair of followers'
-   slots keeps |psi_i(eta_i) - psi_j(eta_j)| >= slot_min_sep_m for all eta_i, eta_j
-   (11 x 11 grid) and raises ValueError otherwise.
-
-5. Dynamic Window Approach [SEED eqs. 6-7; grid, clearance and braking OURS]. Candidates are a
-   dwa_grid x dwa_grid grid of wheel speeds within one control period's acceleration
-   (wheel_accel_rad_s2 * dt) of the last command and inside the wheel limits, plus the
-   reference twist slewed into that window and a full brake. A candidate (v, omega), held, is
-   an arc; it is admissible if the robot can stop on it before touching anything it perceives:
-
-       |v| t_lag + v^2 / (2 a_brake) <= arc length to the first contact,
-
-   contact meaning a centre distance of body + dwa_margin_m to a proximity hit point, or
-   2 body + dwa_margin_m to a robot seen by the range-and-bearing sensor (robots are treated
-   as standing still). Among admissible candidates it maximises
-
-       a P + b C,  P = -|(v, l omega) - (v_ref, l omega_ref)| / V_MAX               [SEED eq. 7]
-                   C = min(1, s_free / dwa_free_path_m)                             [OURS]
-
-   s_free being the arc length to the first proximity hit point within body + dwa_margin_m +
-   dwa_soft_margin_m (the classic DWA "distance to the closest obstacle on the curvature" of
-   Fox et al.; the seed leaves C to its ref. [16]; a soft margin > 0 would favour the middle
-   of a door, but measured 48/48 passages of 0.54-0.8 m with 0 against 41/48 with 3 cm).
-   Robots count for admissibility, not for C:
-   a follower behind another in the column must not be pushed aside. Measured alternative: C
-   as the smallest gap along the arc (capped at 8 cm) stopped the leader and the followers in
-   the mouth of every passage narrower than that cap on both sides, because with b = 10
-   entering costs more than standing still. If no candidate is admissible the one with
-   the largest stopping margin is taken. The leader runs the same DWA on its path reference.
-
-6. Radio [OURS], every tick, 14 + 3 n bytes (n <= 8 neighbours, nearest first):
-   struct "<BBhhhhhBB": tag 0x4C, eta (1/255), slot ahead and left (mm), v (mm/s),
-   omega (mrad/s), psi (pi/32767 rad), hops to the leader (255: unknown), n; then n times
-   "<Bh": neighbour id, bearing (pi/32767 rad). A payload with another tag, length, count or
-   an id outside 0..n-1 (or this robot's own) is ignored whole.
-
-7. Leader [OURS]: pure pursuit of its off-axis point on the waypoint polyline (obs.pose, the
-   leader's localisation; followers never read it): the carrot is lookahead_m ahead of the
-   centre's projection, P moves at leader_speed_mps toward it; without ``loop`` it slows down
-   (1/s times the remaining distance) and stops for good once P is within stop_radius_m of
-   the last waypoint.
+The leader follows waypoints; each follower tracks its slot of the (transformed) wedge from
+range, bearing and radio, and a dynamic window over its wheel speeds keeps it clear of robots
+and obstacles. The law, its equations (numbered as the comments cite them) and the choices
+behind it: docs/lft.md.
 """
 from __future__ import annotations
 
 import math
 import operator
-import struct
 
-from ..app import App, Command, Observation, radio_items, register, wrap_angle
+from ..app import App, Command, Observation, radio_items, register
+from ..control import TWO_PI as _TWO_PI, wrap_angle
+from ..control.drive import capped_wheels, slew, twist
+from ..control.dwa import arc_contact, margin_and_free as _margin_and_free  # noqa: F401 (arc_contact: tests)
+from ..control.paths import WaypointPath, wedge_slots
+from ..control.radio import HOPS_NONE as _HOPS_NONE, LFT_MAX_ENTRIES, decode_lft, encode_lft
 from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, at_least, between, per_robot, robot_defaults
 
-_TWO_PI = 2.0 * math.pi
-_HALF_PI = 0.5 * math.pi
-_INF = math.inf
 _TINY = 1e-9
-_HEAD = struct.Struct("<BBhhhhhBB")
-_ENTRY = struct.Struct("<Bh")
-_TAG = 0x4C
-_MAX_ENTRIES = 8
-_ANG = 32767.0 / math.pi
-_HOPS_NONE = 255
 
 
 def _sig(x: float) -> float:
@@ -143,22 +28,7 @@ def _sig(x: float) -> float:
     return e / (1.0 + e)
 
 
-def _i16(x: float) -> int:
-    return max(-32767, min(32767, int(round(x))))
-
-
 _CHOICES: dict = {}
-
-
-def wedge_slots(n: int, side_m: float) -> list[tuple[float, float]]:
-    """Default slots (ahead, left) in m: robot 0 the leader at the apex, robot k in row
-    (k + 1) // 2, left for odd k, right for even k; n = 3 is the equilateral triangle."""
-    out = [(0.0, 0.0)]
-    for k in range(1, n):
-        row = (k + 1) // 2
-        side = 1.0 if k % 2 else -1.0
-        out.append((-row * side_m * math.cos(math.pi / 6.0), side * row * side_m * 0.5))
-    return out
 
 
 def lft_lateral(lat0: float, eta: float, k1: float, k2: float, normalise: bool = True) -> float:
@@ -174,220 +44,6 @@ def lft_lateral(lat0: float, eta: float, k1: float, k2: float, normalise: bool =
 def lft_longitudinal(lon0: float, lon_col: float, eta: float) -> float:
     """psi^y of eq. 11 (our longitudinal axis): linear from lon0 (eta 0) to lon_col (eta 1)."""
     return lon0 + (lon_col - lon0) * eta
-
-
-def arc_contact(v: float, w: float, qx: float, qy: float, rc: float) -> float:
-    """Arc length the centre of a robot at the origin heading +x travels on the twist (v, w)
-    until it comes within rc of the point q: inf if never, 0 if it already is and is closing
-    in. Pure rotation (v = 0) never hits (the body is round)."""
-    if abs(v) < 1e-6:
-        return math.inf
-    if v < 0.0:                       # reversing = driving forward in the mirror x -> -x
-        v, w, qx = -v, -w, -qx
-    if w < 0.0:                       # right turn = left turn in the mirror y -> -y
-        w, qy = -w, -qy
-    inside = qx * qx + qy * qy < rc * rc
-    if w < 1e-4 * v:                  # straight
-        if inside:
-            return 0.0 if qx > 0.0 else math.inf
-        if abs(qy) < rc and qx > 0.0:
-            return qx - math.sqrt(rc * rc - qy * qy)
-        return math.inf
-    r = v / w                         # centre of the turn at (0, r)
-    dx, dy = qx, qy - r
-    dd = math.hypot(dx, dy)
-    delta = math.atan2(dy, dx) + 0.5 * math.pi      # travel angle of the closest approach
-    if delta < 0.0:
-        delta += _TWO_PI
-    elif delta >= _TWO_PI:
-        delta -= _TWO_PI
-    if inside:
-        return 0.0 if math.sin(delta) > 0.0 else math.inf
-    if abs(dd - r) >= rc or dd <= 0.0:
-        return math.inf
-    c = (r * r + dd * dd - rc * rc) / (2.0 * r * dd)
-    beta = math.acos(max(-1.0, min(1.0, c)))
-    return r * max(delta - beta, 0.0)
-
-
-def _margin_and_free(v: float, w: float, near: list, s_stop: float, soft: float,
-                     fb_margin: float) -> tuple[float, float]:
-    """The DWA's per-candidate loop over the points near: margin = min_q arc_contact(v, w, q, rc)
-    - s_stop and free = min over obstacle points of arc_contact(v, w, q, rc + soft) (updated
-    while free > 0), both from inf, with arc_contact inlined: its mirror steps and turn radius
-    once per twist, the turn geometry of a point once for both radii (the same value when soft
-    is 0). The loop stops once the candidate can neither be admissible (margin < 0) nor the
-    fallback (margin <= fb_margin): the caller then skips it, as with the whole loop."""
-    margin = _INF
-    free = _INF
-    if abs(v) < 1e-6:                 # arc_contact is inf for every point: margin and free stay inf
-        return margin, free
-    neg_x = v < 0.0                   # reversing = driving forward in the mirror x -> -x
-    if neg_x:
-        v, w = -v, -w
-    neg_y = w < 0.0                   # right turn = left turn in the mirror y -> -y
-    if neg_y:
-        w = -w
-    straight = w < 1e-4 * v
-    if not straight:
-        r = v / w                     # centre of the turn at (0, r)
-        rr = r * r
-        r2 = 2.0 * r
-    sqrt, hypot, atan2, acos, sin = math.sqrt, math.hypot, math.atan2, math.acos, math.sin
-    for qx, qy, rc, obstacle in near:
-        if neg_x:
-            qx = -qx
-        if neg_y:
-            qy = -qy
-        q2 = qx * qx + qy * qy
-        rc_f = rc + soft if obstacle and free > 0.0 else None    # the second radius, if wanted
-        if straight:
-            if q2 < rc * rc:
-                s_c = 0.0 if qx > 0.0 else _INF
-            elif abs(qy) < rc and qx > 0.0:
-                s_c = qx - sqrt(rc * rc - qy * qy)
-            else:
-                s_c = _INF
-            if rc_f is not None and rc_f != rc:
-                if q2 < rc_f * rc_f:
-                    s_f = 0.0 if qx > 0.0 else _INF
-                elif abs(qy) < rc_f and qx > 0.0:
-                    s_f = qx - sqrt(rc_f * rc_f - qy * qy)
-                else:
-                    s_f = _INF
-            else:
-                s_f = s_c
-        else:
-            dy = qy - r
-            dd = hypot(qx, dy)
-            delta = atan2(dy, qx) + _HALF_PI               # travel angle of the closest approach
-            if delta < 0.0:
-                delta += _TWO_PI
-            elif delta >= _TWO_PI:
-                delta -= _TWO_PI
-            if q2 < rc * rc:
-                s_c = 0.0 if sin(delta) > 0.0 else _INF
-            elif abs(dd - r) >= rc or dd <= 0.0:
-                s_c = _INF
-            else:
-                c = (rr + dd * dd - rc * rc) / (r2 * dd)
-                s_c = r * max(delta - acos(max(-1.0, min(1.0, c))), 0.0)
-            if rc_f is not None and rc_f != rc:
-                if q2 < rc_f * rc_f:
-                    s_f = 0.0 if sin(delta) > 0.0 else _INF
-                elif abs(dd - r) >= rc_f or dd <= 0.0:
-                    s_f = _INF
-                else:
-                    c = (rr + dd * dd - rc_f * rc_f) / (r2 * dd)
-                    s_f = r * max(delta - acos(max(-1.0, min(1.0, c))), 0.0)
-            else:
-                s_f = s_c
-        d = s_c - s_stop
-        if d < margin:
-            margin = d
-        if rc_f is not None and s_f < free:
-            free = s_f
-        if margin < 0.0 and margin <= fb_margin:
-            break                     # dead: the rest can only lower the margin
-    return margin, free
-
-
-class WaypointPath:
-    """Pure pursuit of a polyline by a robot's off-axis point P = p + l h (7.): the carrot is
-    lookahead_m ahead of the centre's projection on the current segment (the next one becomes
-    current when the projection passes the end or the robot is nearer to it); P moves toward it at
-    the given speed. Without ``loop`` the speed falls to 1/s times the path left and the robot
-    stops for good once P is within stop_radius_m of the last waypoint (``arrived``)."""
-
-    def __init__(self, waypoints, loop: bool, lookahead_m: float, stop_radius_m: float) -> None:
-        self.wps = [(float(w[0]), float(w[1])) for w in waypoints]
-        self.loop = bool(loop) and len(self.wps) >= 2
-        self.look = max(float(lookahead_m), 1e-3)
-        self.stop_r = float(stop_radius_m)
-        self.seg = 0
-        self.arrived = False
-
-    def reference(self, pose, speed: float, l: float) -> tuple[float, float]:
-        """Body-frame velocity (u_x, u_y) of P; (0, 0) without a valid pose or waypoints."""
-        if pose is None or not self.wps or self.arrived:
-            return 0.0, 0.0
-        try:
-            x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
-        except (TypeError, ValueError, IndexError):
-            return 0.0, 0.0
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
-            return 0.0, 0.0
-        cx, cy, remaining = self.carrot(x, y)
-        dx = cx - (x + l * math.cos(th))
-        dy = cy - (y + l * math.sin(th))
-        d = math.hypot(dx, dy)
-        if not self.loop:
-            if remaining < self.look and d < self.stop_r:
-                self.arrived = True
-                return 0.0, 0.0
-            speed = min(speed, remaining, d)
-        if d < _TINY:
-            return 0.0, 0.0
-        c, s = math.cos(th), math.sin(th)
-        return speed * (c * dx + s * dy) / d, speed * (-s * dx + c * dy) / d
-
-    def carrot(self, x: float, y: float) -> tuple[float, float, float]:
-        """The carrot (x, y) and the path length left from the projection (inf with loop)."""
-        wps = self.wps
-        m = len(wps)
-        if m == 1:
-            return wps[0][0], wps[0][1], math.hypot(wps[0][0] - x, wps[0][1] - y)
-        nseg = m if self.loop else m - 1
-
-        def proj(k):
-            ax, ay = wps[k % m]
-            bx, by = wps[(k + 1) % m]
-            ex, ey = bx - ax, by - ay
-            ee = ex * ex + ey * ey
-            t = ((x - ax) * ex + (y - ay) * ey) / ee if ee > _TINY else 1.0
-            return ax, ay, ex, ey, t
-
-        def dist(k):
-            ax, ay, ex, ey, t = proj(k)
-            t = min(max(t, 0.0), 1.0)
-            return math.hypot(ax + t * ex - x, ay + t * ey - y)
-
-        for _ in range(nseg):                          # advance past finished segments
-            if not self.loop and self.seg >= nseg - 1:
-                break
-            # Done when the projection passed its end, or when the robot is nearer to the next
-            # segment (it cut the corner, the projection never reaches the end).
-            if proj(self.seg)[4] < 1.0 and dist(self.seg + 1) >= dist(self.seg):
-                break
-            self.seg = (self.seg + 1) % m if self.loop else self.seg + 1
-        ax, ay, ex, ey, t = proj(self.seg)
-        t = min(max(t, 0.0), 1.0)
-        cx, cy = ax + t * ex, ay + t * ey
-        left = self.look
-        k = self.seg
-        walked = rest = 0.0
-        while True:
-            nx, ny = wps[(k + 1) % m]
-            dseg = math.hypot(nx - cx, ny - cy)
-            if dseg >= left:
-                f = left / dseg if dseg > _TINY else 0.0
-                cx, cy = cx + (nx - cx) * f, cy + (ny - cy) * f
-                walked += left
-                rest = dseg - left
-                break
-            left -= dseg
-            walked += dseg
-            cx, cy = nx, ny
-            k += 1
-            rest = 0.0
-            if (not self.loop and k >= nseg) or k - self.seg >= nseg:
-                break
-        if self.loop:
-            return cx, cy, math.inf
-        remaining = walked + rest
-        for q in range(k + 2, m):
-            remaining += math.hypot(wps[q][0] - wps[q - 1][0], wps[q][1] - wps[q - 1][1])
-        return cx, cy, remaining
 
 
 @register
@@ -642,45 +298,29 @@ class Lft(App):
     # ------------------------------------------------------------------------------ radio
     def _ingest(self, obs: Observation) -> None:
         n = self.n_robots
-        me = self.robot_id
         new = self._rx_new
         for k in range(n):
             new[k] = False
-        for src, data in radio_items(obs.radio, n, me):
-            if len(data) < _HEAD.size:
+        for src, data in radio_items(obs.radio, n, self.robot_id):
+            msg = decode_lft(data, n, src)
+            if msg is None:
                 continue
-            tag, eta, sf, sl, v, w, psi, hops, cnt = _HEAD.unpack_from(data, 0)
-            if tag != _TAG or cnt > _MAX_ENTRIES or len(data) != _HEAD.size + cnt * _ENTRY.size:
-                continue
-            bear = {}
-            ok = True
-            for k in range(cnt):
-                j, b = _ENTRY.unpack_from(data, _HEAD.size + k * _ENTRY.size)
-                if j >= n or j == src:
-                    ok = False
-                    break
-                bear[j] = b / _ANG
-            if not ok:
-                continue
+            eta, slot, v, w, psi, hops, bear = msg
             self._rx_t[src] = obs.t_s
-            self._rx_eta[src] = eta / 255.0
-            self._rx_slot[src] = (sf / 1000.0, sl / 1000.0) if src != self._lid else (0.0, 0.0)
-            self._rx_v[src] = v / 1000.0
-            self._rx_w[src] = w / 1000.0
-            self._rx_psi[src] = psi / _ANG
+            self._rx_eta[src] = eta
+            self._rx_slot[src] = slot if src != self._lid else (0.0, 0.0)
+            self._rx_v[src] = v
+            self._rx_w[src] = w
+            self._rx_psi[src] = psi
             self._rx_hops[src] = hops
             self._rx_bear[src] = bear
             new[src] = True
 
     def _payload(self, seen: dict) -> bytes:
-        near = sorted(seen.items(), key=lambda kv: kv[1][0])[:_MAX_ENTRIES]
+        near = sorted(seen.items(), key=lambda kv: kv[1][0])[:LFT_MAX_ENTRIES]
         psi = self.psi if self.psi is not None else 0.0
         hops = 0 if self.is_leader else (self.hops if self.psi is not None else _HOPS_NONE)
-        head = _HEAD.pack(_TAG, max(0, min(255, int(round(self.eta * 255.0)))),
-                          _i16(self.slot[0] * 1000.0), _i16(self.slot[1] * 1000.0),
-                          _i16(self._v_cmd * 1000.0), _i16(self._w_cmd * 1000.0),
-                          _i16(psi * _ANG), min(hops, _HOPS_NONE), len(near))
-        return head + b"".join(_ENTRY.pack(j, _i16(rb[1] * _ANG)) for j, rb in near)
+        return encode_lft(self.eta, self.slot, self._v_cmd, self._w_cmd, psi, hops, near)
 
     # ------------------------------------------------------------------------------ 1. headings
     def _update_headings(self, seen: dict, t: float, dt: float) -> None:
@@ -850,24 +490,13 @@ class Lft(App):
 
     # ------------------------------------------------------------------------------ 5. DWA
     def _wheels(self, v: float, w: float) -> tuple[float, float]:
-        wl = (v - self._half_axle * w) / self._r_w
-        wr = (v + self._half_axle * w) / self._r_w
-        top = max(abs(wl), abs(wr))
-        if top > self._w_wheel:
-            wl *= self._w_wheel / top
-            wr *= self._w_wheel / top
-        return wl, wr
+        return capped_wheels(v, w, self._r_w, self._half_axle, self._w_wheel)
 
     def _slew(self, wl: float, wr: float, dw: float) -> tuple[float, float]:
-        dl, dr = wl - self._wl, wr - self._wr
-        step = max(abs(dl), abs(dr))
-        if step > dw:
-            f = dw / step
-            return self._wl + f * dl, self._wr + f * dr
-        return wl, wr
+        return slew(wl, wr, self._wl, self._wr, dw)
 
     def _twist(self, wl: float, wr: float) -> tuple[float, float]:
-        return (0.5 * self._r_w * (wl + wr), self._r_w * (wr - wl) / (2.0 * self._half_axle))
+        return twist(wl, wr, self._r_w, self._half_axle)
 
     def _choose(self, v_ref: float, w_ref: float, pts: list, dt: float) -> tuple[float, float]:
         dw = self._wacc * dt if dt > 0.0 else self._w_wheel
