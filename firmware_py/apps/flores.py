@@ -1,92 +1,9 @@
-"""flores: seed 002's saturated formation law with unstable-focus collision avoidance.
+"""flores: seed 002's saturated formation control with unstable-focus collision avoidance.
 
-Flores-Resendiz, Meza-Herrera, Aranda-Bricaire, "Formation control with collision avoidance for
-first-order multi-agent systems: experimental results", IFAC 2019 (ALGORITHMS.md "Seed 002").
-Tags: [SEED] from the seed text, [INF] ALGORITHMS.md's reconstruction, [OURS] our choice, with
-the reason. Ids are 0-based: our robot k is the seed's R_{k+1}. docs/flores.md has the
-measurements.
-
-1. Controlled point [SEED eqs. 21-25]. The law acts on the point z_i = p_i + ell h_i,
-   h_i = (cos theta_i, sin theta_i), ell = 0.15 m ahead of the wheel axle, whose velocity the
-   decoupling matrix A(theta) = [[cos, -ell sin], [sin, ell cos]] makes a free input:
-
-       [v; omega] = A^-1 u = [[cos th, sin th], [-sin th / ell, cos th / ell]] u,  z_dot = u
-
-   i.e. in the body frame v = u_x, omega = u_y / ell. theta stays uncontrolled [SEED].
-
-2. Formation term [SEED eqs. 4-5, 26], on the directed graph N_i (robot i listens to j in N_i):
-
-       z_i* = (1 / |N_i|) sum_{j in N_i} (z_j + c_ji),     gamma_i = -mu phi((z_i - z_i*) / s)
-
-   c_ji is R_i's desired position relative to R_j. phi is a componentwise saturation with
-   |phi| <= 1 and x phi(x) > 0 [SEED Definition 1]; the seed does not name it: "tanh" [INF,
-   default] or "sat" (clip to [-1, 1]). "Parametrised by unity gain" [SEED]: s = 1 m, so
-   |gamma_k| <= mu per component and gamma ~ -(mu / s) (z - z*) near the formation.
-   [OURS] a neighbour whose broadcast is older than radio_timeout_s is left out of the mean;
-   with none left gamma = 0 (hold rather than chase a stale target).
-
-3. Collision avoidance [SEED eqs. 6-10], over every robot j with delta_ij = 1:
-
-       beta_i = -eps sum_j delta_ij [p_ij - q_ij; p_ij + q_ij],  (p_ij, q_ij) = z_j - z_i
-              = eps sqrt(2) sum_j delta_ij R(pi/4) (z_i - z_j)
-
-   an unstable focus around each too-close robot: away from it and counter-clockwise (the
-   pair's relative position obeys r_dot = 2 eps sqrt(2) R(pi/4) r + bounded terms, seed eq. 12).
-   (The brief wrote beta without the minus; with p_ij = x_j - x_i that would be an attracting
-   focus, so the seed's sign is used.) The seed's theorem needs eps > 2 mu / d; __init__
-   refuses a smaller eps unless enforce_epsilon_condition is False. u_i = gamma_i + beta_i.
-
-   delta_ij [SEED eq. 9 + OURS]: 1 if |z_i - z_j| <= d + guard. The seed has guard = 0 and a
-   continuous-time proof; at 10 Hz two robots close up to 2 sqrt(2) mu dt = 0.14 m between
-   two looks, and the discontinuous field then chatters across the boundary inside it.
-   guard_m = 0.1 m switches the field on about one period early (measured, seed four-robot
-   run, ideal wheels, no governor or slew: min |z_i - z_j| 0.54 m without it, 0.62 m with it);
-   the formation's own distances (0.866, 1.5 m) stay outside d + guard.
-
-4. Where the positions come from [OURS]:
-   * own pose: obs.pose (the seed's motion capture). Without it there is no world frame:
-     gamma = 0, beta from range and bearing alone (centres), no broadcast.
-   * formation neighbours (gamma): the radio. Every tick each robot broadcasts its measured
-     pose, struct.pack("<Bfff", 0x46, x_m, y_m, theta_rad) (13 bytes, 0x46 = "F" tags the
-     format); receivers keep the latest per source with its arrival time. The seed's N_i need
-     not be within sensing range (the seed assumes R_i "can determine the position of a
-     specific set of neighbours"), and z_j needs theta_j, which only the radio carries.
-   * collision avoidance (beta): range and bearing first. The seed's agents "sense" the others
-     inside d (its M_i); range and bearing has no radio delay or loss and is relative, so
-     localisation noise in x, y does not enter and heading noise cancels (beta is rotated into
-     the world by theta_i and back by A^-1: we compute it in the body frame). The other's
-     point is z_j = p_j + ell h_j with h_j from its last broadcast heading (relative to ours);
-     without a fresh heading z_j = p_j. Readings with id -1 count, as centres. A robot heard on
-     the radio but not seen this tick is taken from its broadcast (repulsion_radio_fallback).
-
-5. Drive (class ``Drive``, shared with ap-polygon) [OURS]: the seed's robots accept any twist
-   at once; ours have wheel-speed and acceleration limits and bodies.
-   * wheel cap: (v, omega) scaled down together so neither wheel exceeds wheel_speed_frac *
-     max_wheel_speed_rad_s. Scaling (v, omega) scales z_dot = A (v, omega) by the same factor,
-     so the point keeps its commanded direction. |beta| reaches eps sqrt(2) d = 2.3 m/s per
-     close robot at the seed's values, three times what the wheels allow: near contacts the
-     law runs saturated.
-   * governor: toward every robot seen by range and bearing (centre distance r, bearing phi)
-     the closing speed v cos(phi) must let the robot stop within governor_share of the gap
-     g = r - 2 body - clearance after one period plus brake_lag_s (L), braking at
-     a = brake_accel_mps2: w L + w^2 / (2 a) <= share g. Only v is capped (turning does not move
-     the centre).
-   * slew: wheel set-points move by at most wheel_accel_rad_s2 * dt a tick, both wheels by the
-     same fraction; if the slewed speed still closes faster than the governor allows, the whole
-     budget goes to braking. With hostsim's motors (25 rad/s^2) a command the wheels cannot
-     follow would make the governor's braking curve a fiction.
-   Measured (docs/flores.md, 50 random 4-robot starts with hostsim's motor response): the
-   seed's law alone touched in 13 runs, without the governor 8, without the slew 1, with all
-   of 5. none.
-   governor = False and wheel_accel_rad_s2 = 0 leave the seed's law with only the wheel cap.
-
-Default formation [SEED Fig. 5 vectors, decoded in ALGORITHMS.md; the text says "square" but
-the vectors close into an equilateral triangle of side 1.5 m with R2 at its centroid]:
-neighbours = [[2], [0, 2], [0, 3], [1]] (seed N1 = {3}, N2 = {1, 3}, N3 = {1, 4}, N4 = {2});
-offsets, in units of formation_scale_m = 1.5 m, in the order of the neighbour lists:
-c_31 = (1/2, -sqrt3/2); c_12 = (-1/2, 1/(2 sqrt3)), c_32 = (0, -1/sqrt3);
-c_13 = (-1/2, sqrt3/2), c_43 = (1/2, sqrt3/2); c_24 = (-1/2, -1/(2 sqrt3)).
-Relative to R3 (our 2) at the origin: R1 (0.75, -1.299), R4 (-0.75, -1.299), R2 (0, -0.866).
+Each robot steers an off-axis point toward the consensus of its graph neighbours' broadcast
+points plus their offsets, saturated, and away from close robots with a rotating repulsion
+field. The law, its equations (numbered as the comments cite them) and the choices behind
+it: docs/flores.md.
 """
 from __future__ import annotations
 

@@ -1,125 +1,25 @@
-"""observer-lf: seed 003's leader-follower with distributed observers and a dynamic-gain APF.
+"""observer-lf: leader-follower formation with a state observer of the leader.
 
-Dang Duy Tan's slides (ALGORITHMS.md "Seed 003"): unicycle robots; robot ``leader_id`` (0)
-drives a waypoint path, every follower i estimates the leader's state xi_L = (x, y, theta,
-v, w) with a distributed observer over the follower graph and tracks x_L + delta_i with a
-body-frame controller, pushed off robots and obstacles by a repulsive potential field whose
-gain adapts. The seed's robots (QBot2e under motion capture) know their own world pose, so
-followers read obs.pose here; the leader's state reaches the pinned followers over the radio
-and the range-and-bearing sensor, everything else only through the neighbours' estimates.
-Tags: [SEED] from the slides, [INF] ALGORITHMS.md's reconstruction, [OURS] our choice.
-
-1. Graph [SEED eqs. 1-4]. A = adjacency of the followers: the pairs of ``graph_edges`` (an
-   empty list: every pair that sees each other with the range-and-bearing sensor), an edge
-   counting only while the neighbour's estimate is fresh on the radio. B = diag(b_i), b_i = 1
-   for the followers in ``pinned`` (empty: every follower that sees the leader) while the
-   leader's broadcast is fresh. H = L + B is positive definite when the graph is connected
-   and some b_i = 1 (the seed's Lemma 1).
-
-2. Observers [SEED structure eqs. 9-18; INF form], Euler at the control period:
-
-       e_q,i = sum_j a_ij (q^_i - q^_j) + b_i (q^_i - q_L)      q in x, y, theta, v, w
-       x^ += dt (v^ cos th^ - k_p e_x)      y^ += dt (v^ sin th^ - k_p e_y)
-       th^ += dt (w^ - k_th e_th)           (angle differences wrapped)
-       v^ += dt (-k_v e_v - k_v' sgn_eps(e_v))      w^ += dt (-k_w e_w - k_w' sgn_eps(e_w))
-
-   sgn_eps(e) = tanh(e / sign_width) [OURS: a boundary layer, a discrete sign term chatters].
-   A neighbour broadcasts its estimate after its update, i.e. already for the tick at which it
-   arrives; a copy kept from an earlier tick (a lost payload) is predicted over its age with
-   its own v^, th^, w^. [OURS] each gain is scaled down where dt k (d_i + b_i) would exceed
-   observer_step_max: the Euler step of a consensus is stable only for dt k lambda_max(H) < 2.
-   The pinned follower's q_L: the leader's broadcast state predicted (unicycle) over one period
-   plus the time since it arrived,
-   its position replaced by the range-and-bearing measurement p_i + c R(theta_i) e(alpha)
-   when leader_position = "rab" and the leader is in view. An estimate becomes valid once the
-   follower is pinned or hears a valid neighbour; until then the follower stands still and
-   its neighbours ignore it. It then starts [OURS] from that first information
-   (observer_init "first") or, as an observer with an arbitrary initial state, from the
-   follower's own pose with v^ = w^ = 0 ("own"). Without any input a valid estimate is
-   dead-reckoned.
-
-3. Repulsive potential [SEED eqs. 20-22], for each object j around i (robots from the
-   range-and-bearing sensor, obstacles from the proximity ring), Delta = centre distance:
-
-       V = vs_ij [min(0, (Delta^2 - R^2) / (Delta^2 - r^2))]^2
-       dV/dp_i = 4 vs_ij (R^2 - r^2)(Delta^2 - R^2) / (Delta^2 - r^2)^3 (p_i - p_j) = vs_ij G_ij
-
-   for r < Delta < R, 0 beyond R. [OURS] The seed sets it to 0 inside r too; we keep the
-   largest push there instead, and clip |dV/dp_i| at apf_grad_max_m (the seed's Assumption 4:
-   a bounded push-back). Obstacles [OURS]: consecutive proximity beams whose hit points lie
-   within cluster_gap_m of each other form one object, represented by its closest hit point
-   (a wall counts once, not once per beam); hits on a seen robot are that robot.
-
-4. Tracking errors and controller [SEED eqs. 23-30; INF arrangement; gains OURS]:
-
-       E_x = x^_L + delta_x - x_i - sum_j dV/dx_i,   E_y likewise,   E_th = wrap(th^_L - theta_i)
-       x_E = cos th E_x + sin th E_y,   y_E = -sin th E_x + cos th E_y,   th_E = E_th  (eq. 28)
-       v = v^_L cos th_E + k1 x_E                                                  (eq. 29)
-       w = w^_L + k2 th_E + v^_L y_E f(th_E)                                       (eq. 30)
-
-   f(th) = tanh(th)/th as the slide prints it (omega_form "tanh"), or sin(th)/th, the form
-   that cancels against V = theta_E^2 / 2 in the Lyapunov function ("sin"); f(0) = 1. delta_i
-   comes from ``offsets`` in the world frame (offset_frame "world": the formation translates
-   with the leader, the reference for which eqs. 29-30 are exact) or in the leader's frame,
-   rotated by th^_L ("leader"). [OURS] The pull (x^_L + delta - p_i) is clipped to
-   track_error_max_m, below the push-back bound apf_grad_max_m, so that an object can always
-   hold a robot off however far its slot has run away (with both bounded the other way round
-   a lagging robot is dragged into the obstacle in front of it: measured). The twist is then
-   saturated to the wheel limits keeping the curvature. The seed's k1, k2 are lost; a lateral
-   error only steers through v^_L y_E, so k2 must stay small or the pull of th_E back to the
-   leader's heading pins a robot behind an obstacle beside its path (measured: k2 = 2 stalls
-   a follower 3 m behind its slot at an obstacle 0.35 m off its path, k2 = 0.5 takes it
-   round with a 1.1 m peak error). For the same reason a standing leader (v^_L = 0) leaves a
-   lateral error uncorrected: the followers only align and close it along their heading.
-
-5. Dynamic gain [SEED eq. 31, sign OURS]:
-
-       d vs_ij / dt = gain_rate |g_ij| [E_x (x_j - x_i) + E_y (y_j - y_i)],
-       g_ij = 4 (R^2 - r^2)(Delta^2 - R^2) / (Delta^2 - r^2)^3   (r < Delta < R, else 0)
-
-   projected onto [gain_min, gain_max]. The slide's indices are garbled; with its literal sign
-   (g_ij instead of |g_ij|, g_ij < 0 in the band) the gain would shrink exactly when the
-   tracking error drives the robot toward the object. Ours grows the push-back then, and
-   makes the adaptation's cross term in the Lyapunov function, -(d vs/dt) E . G, equal to
-   -gain_rate (E . G)^2 <= 0. Robots keep one gain each (by id); obstacles, which a proximity
-   ring cannot tell apart, share one. dynamic_gain = False keeps vs = apf_gain (static).
-
-6. Radio [OURS], every tick, 20 bytes, struct "<BBffhhhI": tag 0x4F, flags (1 leader's own
-   state, 2 valid estimate, 4 pinned), x, y (m, float32), theta (pi/32767 rad), v (mm/s),
-   w (mrad/s), the sender's obs.t_s (ms, mod 2^32): the leader's true state (obs.pose and its
-   command) or a follower's estimate (already advanced to the next tick). With
-   radio_timestamps the stamp dates the data (it assumes one clock for all robots, as
-   lockstep's host clock is; an age outside 0..radio_timeout_s falls back to "one period
-   old"), so that a delayed or lost payload is predicted over its true age: without it, a
-   2-tick radio delay costs 0.31 m of mean estimation error at 0.3 m/s (measured; 0.08 m
-   with it). A payload of another length or tag, with non-finite values, flags > 7, a leader
-   flag that does not match the sender, or from an id outside 0..n-1 (or this robot's own)
-   is ignored.
-
-7. Leader: lft's WaypointPath pure pursuit at leader_speed_mps (obs.pose), no avoidance (the
-   seed's leader follows given signals v_L, w_L).
+Each follower estimates the leader's state from range, bearing and radio, tracks its slot
+relative to the estimate and keeps clear of robots and obstacles with artificial potential
+fields. The law, its equations (numbered as the comments cite them) and the choices behind
+it: docs/observer-lf.md.
 """
 from __future__ import annotations
 
 import math
 import operator
-import struct
 
-from ..app import App, Command, Observation, radio_items, register, wrap_angle
-from .lft import WaypointPath, wedge_slots
+from ..app import App, Command, Observation, radio_items, register
+from ..control import TWO_PI as _TWO_PI, wrap_angle
+from ..control.drive import cap_twist
+from ..control.paths import WaypointPath, wedge_slots
+from ..control.radio import MILLI, decode_observer, encode_observer
 from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, per_robot, robot_ids
 
-_TWO_PI = 2.0 * math.pi
-_PACK = struct.Struct("<BBffhhhI")
-_TAG = 0x4F
 _F_LEADER, _F_VALID, _F_PINNED = 1, 2, 4
-_ANG = 32767.0 / math.pi
 _CHOICES = {"omega_form": ("tanh", "sin"), "offset_frame": ("world", "leader"),
             "leader_position": ("rab", "radio"), "observer_init": ("first", "own")}
-
-
-def _i16(x: float) -> int:
-    return max(-32767, min(32767, int(round(x))))
 
 
 def apf_coefficient(delta: float, r: float, big_r: float) -> float:
@@ -368,24 +268,23 @@ class ObserverLf(App):
         n = self.n_robots
         me = self.robot_id
         for src, data in radio_items(obs.radio, n, me):
-            if len(data) != _PACK.size:
+            msg = decode_observer(data)
+            if msg is None:
                 continue
-            tag, flags, x, y, th, v, w, t_ms = _PACK.unpack(data)
-            if tag != _TAG or not (math.isfinite(x) and math.isfinite(y)) or flags > 7:
-                continue
+            flags, x, y, th, v, w, t_ms = msg
             if bool(flags & _F_LEADER) != (src == self._lid):
                 continue
             # Time the data stand for: the sender's stamp if it is plausible (a common clock),
             # else one period before arrival; a follower's estimate is for one period later.
             dt = obs.dt_s if obs.dt_s > 0.0 else 0.0
-            age = ((int(round(obs.t_s * 1000.0)) - t_ms) & 0xFFFFFFFF) / 1000.0
+            age = ((int(round(obs.t_s * MILLI)) - t_ms) & 0xFFFFFFFF) / MILLI
             if not (self._stamps and 0.0 <= age <= self._timeout):
                 age = dt
             ref = obs.t_s - age + (0.0 if src == self._lid else dt)
             self._rx_t[src] = obs.t_s
             self._rx_ref[src] = ref
             self._rx_f[src] = flags
-            self._rx[src] = (x, y, th / _ANG, v / 1000.0, w / 1000.0)
+            self._rx[src] = (x, y, th, v, w)
 
     def _payload(self) -> bytes:
         flags = 0
@@ -398,8 +297,7 @@ class ObserverLf(App):
         x, y, th, v, w = self.est if self.est is not None else (0.0, 0.0, 0.0, 0.0, 0.0)
         x = x if abs(x) < 1e30 else 0.0
         y = y if abs(y) < 1e30 else 0.0
-        return _PACK.pack(_TAG, flags, x, y, _i16(wrap_angle(th) * _ANG), _i16(v * 1000.0),
-                          _i16(w * 1000.0), int(round(self._t_s * 1000.0)) & 0xFFFFFFFF)
+        return encode_observer(flags, x, y, wrap_angle(th), v, w, self._t_s)
 
     # ------------------------------------------------------------------------------ 2.
     @staticmethod
@@ -600,10 +498,4 @@ class ObserverLf(App):
         if abs(v) > self._v_max:
             f = self._v_max / abs(v)
             v, w = v * f, w * f
-        wl = (v - self._half_axle * w) / self._r_w
-        wr = (v + self._half_axle * w) / self._r_w
-        top = max(abs(wl), abs(wr))
-        if top > self._w_wheel:
-            f = self._w_wheel / top
-            v, w = v * f, w * f
-        return v, w
+        return cap_twist(v, w, self._r_w, self._half_axle, self._w_wheel)
