@@ -1,119 +1,20 @@
 """fish-school: seed 004, Lee & Chong's fish-school flocking, as a differential-drive controller.
 
-Every robot runs the same rules on anonymous range-and-bearing readings (no ids, no radio, no
-global position), a proximity ring and optional goal beacons. Decisions keep no memory; the
-motion layer keeps three small states (reverse-gear hysteresis, a stall timer, the wander
-arc). All points are in the robot's own frame: p_i = (0, 0), 0 rad ahead, +pi/2 to the left,
-p_j = r_j (cos phi_j, sin phi_j). Tags: [SEED] from the seed text (ALGORITHMS.md "Seed 004"),
-[INF] ALGORITHMS.md's inference, [OURS] our choice. docs/fish-school.md has the measurements.
-
-Algorithm-1, local interaction [SEED + INF geometry]. With the two selected points s1, s2:
-
-    p_ct = (p_i + p_s1 + p_s2) / 3,     m = (p_s1 + p_s2) / 2
-    n    = unit normal of the segment s1-s2, oriented to r_i's side: n . (p_i - m) >= 0
-    p_t  = p_ct + (d_u / sqrt 3) n                                     (the seed's phi + pi/2)
-
-(p_i on the line: the left normal of s1 -> s2 [OURS]; s1 and s2 have distinct roles, so this is
-deterministic). A robot at rest at p_t sits at the apex m + (sqrt 3 / 2) d_u n: one robot
-converges to the isosceles apex over its neighbours, three robots to the equilateral triangle
-of side d_u.
-
-Goal direction G [OURS sensing model]: the robot has no compass, so G comes from goal beacons
-sensed as (range_m, bearing_rad) within the beacon's range, read from ``obs.goals`` (absent or
-empty: no goal in sight). Tracking [SEED eq. 2]: goal k has a favourite vector of magnitude
-1 / d_k^2; the maximum (the nearest goal) gives G. With several goals each robot picks its own,
-so a school may divide. With no goal in sight G is undefined: the maintenance s1 is the
-nearest robot, UA spans the whole circle and the constraint test looks ahead (0 rad).
-[OURS] goal_from_centroid: G is the bearing of the tracked goal seen from the centroid of the
-robot and the robots it senses within SB (all in its own frame, from its own readings), and the
-goal counts as reached (G undefined, as with no goal in sight) when that centroid is within
-goal_arrival_m of it. The seed's school stops with its front robot on the goal; with this rule
-the front keeps going past the goal until the local centroids reach it, so the goal ends inside
-the school (the centroid within 1 m). False: G from the robot itself, as in the seed.
-
-Modes, in the seed's priority [SEED]:
-  1. partition     an obstacle hit (a proximity beam not explained by a visible robot's body)
-                   within constraint_range_m of the rim and less than constraint_fov_rad from G,
-                   AND a passageway is seen [OURS: without a passage the robot stays in the
-                   lower modes and follows the school];
-  2. unification   a visible robot outside the robot's own group lies in UA;
-  3. maintenance   otherwise.
-
-Maintenance [SEED]: s1 = the nearest robot in A(G) = {|phi_j - G| <= sector_half_rad, r_j <= SB};
-none: the virtual point p_v = d_v G. s2 = argmin_j (|p_s1 - p_j| + |p_j - p_i|) over the other
-robots. [OURS] lead_straight: a robot whose s1 is virtual drives straight at p_v (no s2), at
-most v_lead_mps. The seed pairs p_v with an s2, but p_v moves with the robot, the robot sits on
-the line p_v - p_s2 whenever its s2 trails behind it, and the apex flips from side to side
-(measured: a wiggle that deadlocks at walls). A real s1 without any other robot pairs with p_v.
-
-Partition [SEED eq. 1 + OURS detection]: beam k of K points at alpha_k = 2 pi k / K; an
-obstacle beam has hit point h_k = (R_body + rho_k) e(alpha_k). A passageway is a run of
-consecutive open beams (no hit, or a hit on a visible robot) between obstacle hits a, b spanning
-at most pi. Its width is w = min(|h_a - h_b|, W) with W = R_body + the ring's range (the seed: w
-= the sensing boundary when it cannot be measured), its centre lies on the run's bisector at
-the mean hit range d, and
-
-    |f_j| = w_j / d_j^2                                                             [SEED eq. 1]
-
-over passages with w_j >= passage_min_width_m and a bisector within passage_fov_rad of G (the
-seed's combined goal/passage measure is lost; this filter is OURS). f_max gives the direction;
-s1 = the nearest robot in A(f_max), else the virtual point d_v f_max; s2 as in maintenance.
-
-Unification [SEED + OURS group test]. Own group [OURS]: the visible robots connected to this one
-through links shorter than group_range_frac d_u, computed from its own readings (the seed does
-not say how a robot knows its group; a cone test alone flags members of a distorted lattice).
-D_u = the robots closer than group_range_frac d_u [seed: within d_u]. p_ref = the D_u member of
-least angle to G (the nearest without G). Sweep clockwise from p_ref: the D_u member with the
-largest clockwise turn within unify_sweep_rad of the current one becomes current, until none;
-the last is p_rn; counter-clockwise likewise gives p_ln [SEED: 60 deg; default 75 deg for a
-non-ideal lattice]. The cone p_rn -> p_ref -> p_ln (CCW), widened by unify_margin_rad each side
-[OURS], is the group's side; a robot whose sweeps close the circle is inside its group. UA = the
-visible robots outside the own group, within unify_sector_half_rad of G (everywhere without G)
-and outside the cone. If UA is not empty: s1 = its nearest robot, s2 = whichever of p_rn, p_ln
-minimises |p_s1 - p_s2| + |p_s2 - p_i| (the maintenance rule when D_u is empty).
-
-No neighbour within SB and no goal [OURS]: lost_behaviour "stop" (v = omega = 0) or "wander"
-(arcs at wander_speed_mps, turn rate drawn from self.rng every wander_period_s).
-
-Motion [OURS; the seed's robots are points that jump to p_t]. u = p_t, then
-    robots closer than safety_m:   push (safety_m - r_j) safety_gain away from each; then
-                                   _SLIDE_PASSES passes remove lam a of the part a of u toward
-                                   each (lam = closeness in [0, 1]) and add slide * lam a to
-                                   the side u already passes it on (slide_along; its right on
-                                   a tie, or always its right without slide_along), so jammed
-                                   robots slide past each other;
-    obstacle hits within obstacle_range_m of the rim: remove lam a of the part of u toward the
-                                   hit (no push, so two gap edges do not cancel the pull through
-                                   the gap); within obstacle_push_m also push away;
-    e = heading error to u (to -u in reverse gear, with a hysteresis around 90 deg),
-    omega = clip(turn_gain e, +-omega_max) * min(1, |u| / turn_full_m),
-    v = min(v_lim, speed_gain |u|) max(cos e, 0),  v = omega = 0 when |u| < arrive_m,
-with v_lim = v_lead_mps for a virtual s1 (followers, at v_max_mps, catch up; a follower lags
-v_lead / speed_gain). A speed governor with a braking model then limits v so that the
-stopping distance s (motor_lag_s + dt) + s^2 / (2 brake_mps2), s the larger of the command
-and the speed measured from the wheel encoders (obs.wheel_vel_rad_s), fits in governor_share
-of the gap (minus clearance_m) to every robot ahead (the other robot may close its share) and
-governor_wall_share of the gap to every obstacle hit ahead; measured faster than that, it
-brakes (v = 0, turn rate held at the measured one so the wheels spend their acceleration on
-stopping). Stall kick: when
-|p_t| > stall_target_m but |v| < stall_v_mps for stall_s, the robot reverses on an arc with a
-turn rate drawn from self.rng for kick_s (three robots jammed in a doorway otherwise wait
-forever).
-
-Sensors the app needs: range-and-bearing (anonymous is fine) with range >= SB; a proximity ring
-that can resolve a passage before the robot is in it (tested: 16 beams / 2 m; the default 8
-beams / 0.5 m only sees a passage at the wall); goal beacons as above.
+Each robot picks one or two neighbours (or a virtual one at an obstacle or the goal) by its
+mode and steers to the local-interaction target between them, under a braking governor. The
+law, its equations (numbered as the comments cite them) and the choices behind it:
+docs/fish-school.md.
 """
 from __future__ import annotations
 
 import math
 from bisect import bisect_left
 
-from ..app import App, Command, Observation, register, reverse_gear, wrap_angle
+from ..app import App, Command, Observation, register
+from ..control import PI as _PI, TWO_PI as _TWO_PI, reverse_gear, wrap_angle
+from ..control.drive import stop_speed
 from ..params import POSITIVE, ParamSpec, robot_defaults
 
-_PI = math.pi
-_TWO_PI = 2.0 * math.pi
 _FOUR_PI = 4.0 * math.pi
 _INF = math.inf
 _SQRT3 = math.sqrt(3.0)
@@ -852,7 +753,7 @@ class FishSchool(App):
         if budget <= 0.0:
             return 0.0
         a = self._brake
-        lim = a * (math.sqrt(T * T + 2.0 * budget / a) - T)
+        lim = stop_speed(budget, 1.0, a, T)              # budget already holds the share
         if sgn * self._v_meas > lim:
             self._braking = True
             return 0.0

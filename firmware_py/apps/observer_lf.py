@@ -1,8 +1,8 @@
-"""observer-lf: leader-follower formation with a state observer of the leader.
+"""observer-lf: seed 003's leader-follower with distributed observers and a dynamic-gain APF.
 
-Each follower estimates the leader's state from range, bearing and radio, tracks its slot
-relative to the estimate and keeps clear of robots and obstacles with artificial potential
-fields. The law, its equations (numbered as the comments cite them) and the choices behind
+Each follower estimates the leader's state (from range, bearing and the radio), tracks its slot
+relative to the estimate and keeps clear of robots and obstacles with an artificial potential
+field. The law, its equations (numbered as the comments cite them) and the choices behind
 it: docs/observer-lf.md.
 """
 from __future__ import annotations
