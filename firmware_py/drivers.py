@@ -15,8 +15,8 @@ from bus import messages as m
 from bus.frames import BundleWriter
 
 from .app import Neighbour
+from .control.angles import TWO_PI
 
-TWO_PI = 2.0 * math.pi
 REARM_INTERVAL_S = 0.5   # how often the motor driver retries arming an axis that is not in closed loop
 
 # The drivers' fast paths (``ingest_data``): a frame's data straight from the bundle, unpacked with
