@@ -1,136 +1,24 @@
 """ap-polygon: seed 000's Absolute Position (AP) algorithm as a differential-drive controller.
 
-The robot forms the regular n-gon of seed 000 (``firmware_py.formation``; the same polygon and
-graph as rf-polygon) from world positions: its own from the localisation sensor (obs.pose),
-the others' from their radio broadcasts, so radio delay and loss act on the law directly
-(the point of seed 000's AP-vs-RF comparison). Tags: [SEED] seed text (ALGORITHMS.md
-"Seed 000"), [OURS] our choice, with the reason. docs/ap-polygon.md has the measurements.
-
-1. Weighted consensus [SEED eqs. 19, 25-29, 41, 42; thesis code]: with x_ij = x_j - x_i and
-   r_ij = |x_ij| over the formation graph (i±1 "adjacent", length d; i±2 "diagonal",
-   2 d cos(pi/n)),
-
-       E_ij = k (r_ij - d_ij)^2,    w_ij = 2 k (r_ij - d_ij) / r_ij
-       x_dot_i = g [ sum_j w_ij x_ij + sum_o w_io (o - x_i) + u_links + u_chi + u_safe ] + u_t
-
-   the negative gradient of the robot's edge energy, times g = gain_per_s: w > 0 attracts,
-   w < 0 repels. All terms are summed (the seed's AP code has no input switching; Table 2
-   belongs to the RF algorithm). The seed's point robots move at x_dot; ours track it with 6.
-
-2. Obstacles [SEED eqs. 39-40]: beam k of the proximity ring (angle alpha_k = 2 pi k / K in the
-   body frame, rim distance rho_k) closer than R = obstacle_range_m gives the obstacle point
-   o = x_i + (body + rho_k) e(alpha_k) and the term 2 k_o (rho_k - R) e(alpha_k) (repulsive).
-   R = 0.36 m from the rim is the seed's "three times the robot radius", as in rf-polygon.
-   [OURS] a hit on a robot seen by range and bearing (within proximity_robot_tol_m of its
-   body) is that robot, not an obstacle: robots are handled by 1. and 5.
-
-3. Target [SEED eq. 42, optional]: u_t = kappa_t (x_target - x_ref), its length capped at
-   target_speed_mps, with x_ref the known robot closest to the target [SEED code's "minimum",
-   ALGORITHMS.md's reading] or the centroid of the known positions (target_ref). Every robot
-   that knows the same positions adds the same vector, so the formation translates rigidly.
-   Off when target_xy is empty (the default). With target = true [OURS] the target is goal
-   beacon 0 instead (the first of obs.goals, the same beacon rf-polygon's target uses): its
-   world position is the robot's own pose plus the beacon's range and bearing, refreshed each
-   tick the beacon is seen and remembered while it is not (so both algorithms of seed 000
-   can be compared on one scenario with params = {target = true}).
-
-4. False-formation avoidance [SEED eq. 38, Table 1 + OURS], as rf-polygon (same parameters,
-   same defaults; its docstring 2.-3. gives the reasons), on world positions:
-   * temporary links: every pair NOT in the graph (n >= 6) closer than d_a repels,
-     u_links = sum_{r_ij < d_a} 2 k_a (r_ij - d_a) e_ij; d_a = max(a / b, d_floor) adapts from
-     the total energy E_tot learned over the radio (b += beta dt, c += dt while a link is
-     active and E_tot did not fall by avoid_min_decay_per_s * E_tot * dt; at c > c_max: b = 1,
-     c = 0, a += step, a > a_max -> a_0);
-   * chirality [OURS]: in the true polygon every vertex turns the same way,
-     turn_j = (b x a) / (|a| |b|), a = x_{j-1} - x_j, b = x_{j+1} - x_j. Where rf-polygon
-     broadcasts votes, an AP robot knows the positions, so it computes every robot's sign
-     sigma_j itself (|turn_j| < chirality_min_frac sin(2 pi / n) or a missing position: 0) and
-     the majority M (ties: the lowest id that votes). With sigma_i = -M it is pulled to its
-     mirror image q across the line through x_{i-1}, x_{i+1}: u_chi = 2 k_c (q - x_i).
-   The seed's own comparison: "AP always required several iterations through the Local
-   Minimum Avoidance procedure" (it slows near a false formation); measured without 4., 19 of
-   20 random 8-robot starts stop in a false formation (mostly the double cover). The logic is
-   re-implemented here, not imported: rf-polygon keeps it in private methods tied to its
-   body-frame state.
-
-5. Safety [OURS]: the seed's robots are points. From range and bearing (fresh, no radio),
-   every robot closer than safety_m repels: u_safe = sum 2 k_s (r - safety_m) e_ij (any id,
-   also unconnected or anonymous); jam resolution ("keep right", rf-polygon's): inside
-   safety_m the part a > 0 of the summed u that drives toward robot j is removed in proportion
-   lam = (safety_m - r) / (safety_m - r_c), r_c = 2 body + clearance_m, and keep_right lam a
-   is added to the right of e_j, so two robots the formation pushes into each other sidestep
-   instead of deadlocking against the governor (measured: with no jam resolution 2 of 20
-   random 8-robot starts jammed; removing the approach part alone, keep_right = 0, already
-   cured them; the sideways part is rf-polygon's default and breaks head-on symmetry).
-   Then the drive's governor and slew (flores.Drive: a closing speed that can stop within
-   governor_share of the gap to a robot body or an obstacle hit, a wheel slew limit) make
-   the twist feasible.
-
-6. Tracking the velocity (differential drive) [OURS]: the off-axis point of seed 002 with
-   u = x_dot computed from the centre positions: in the body frame
-
-       v = u_x,   omega = u_y / ell
-
-   so the centre moves at (u . h) h (the projection of u on the heading) while the heading
-   turns toward u at rate |u| sin(e) / ell. With u_i = -g grad_i E (uncapped, fresh positions)
-   this is a descent, dE/dt = sum_i grad_i E . (u_i . h_i) h_i = -(1/g) sum_i (u_i . h_i)^2 <= 0,
-   and the robot drives backwards when u is behind it (no reversal logic needed). |u| is
-   capped at v_max = v_max_frac * geometry.max_speed_mps before the conversion; the wheel cap
-   of flores.Drive then scales v and omega together.
-   [Alternative rejected: controlling the off-axis point itself (broadcasting it) would make
-   the formation one of points 0.15 m ahead of the robots, the centres off by up to 0.15 m.]
-
-7. Radio [OURS format]: every tick the robot broadcasts
-   struct.pack("<Bfff", 0x41, x_m, y_m, E_local) (13 bytes, 0x41 = "A" tags the format), its
-   measured position and the energy of its graph edges and active temporary links. Receivers
-   keep the latest per source with its arrival time and forget it after radio_timeout_s.
-   E_tot = (E_local + sum of fresh E_local_j) / 2 (each edge seen from both ends). Payloads of
-   another length or tag, non-finite values, a negative energy, or from an id outside 0..n-1
-   or from itself are ignored. Without obs.pose the robot stops (v = omega = 0), broadcasts
-   nothing and keeps listening.
-   A neighbour's position is as old as its last broadcast: with a delay tau the law becomes
-   x_dot_i = -g grad_i E(x_i(t), x_j(t - tau)). The fresh own position damps it, but not for
-   any gain: measured with broadcasts 0.6 s old on arrival, g = 1 (default) and 1.5 converge,
-   g = 2.5 limit-cycles (E_D ~ 0.06) in 18 of 20 random 8-robot starts (docs/ap-polygon.md).
-
-Parameters shared with rf-polygon keep its names and defaults.
+Each robot forms the regular n-gon from its own pose and its neighbours' broadcast positions,
+with rf-polygon's false-formation avoidance and safety. The law, its equations (numbered as
+the comments cite them) and the choices behind it: docs/ap-polygon.md.
 """
 from __future__ import annotations
 
 import math
-import struct
 
-from .. import formation
 from ..app import App, Command, Observation, radio_items, register
-from .flores import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params, finite_pose
+from ..control import TWO_PI, beam_trig, formation
+from ..control.avoid import hits_robot, keep_right
+from ..control.consensus import majority, mirror_pull, total_energy, turn_sign
+from ..control.drive import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params
+from ..control.radio import decode_state, encode_state, finite_pose
 from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, robot_defaults
 
-_TWO_PI = 2.0 * math.pi
 _TINY = 1e-12
-_F32_MAX = 3.0e38
-AP_TAG = 0x41                               # "A"
-_PACK = struct.Struct("<Bfff")              # tag, x_m, y_m, E_local: 13 bytes
 _KIND_NONE, _KIND_ADJ, _KIND_DIAG = formation.KIND_NONE, formation.KIND_ADJ, formation.KIND_DIAG
 _CHOICES = {"target_ref": ("closest", "centroid")}
-
-
-def encode_state(x: float, y: float, energy: float) -> bytes | None:
-    """The 13-byte broadcast (7.), or None when a value does not fit a float32."""
-    if max(abs(x), abs(y)) > _F32_MAX:
-        return None
-    return _PACK.pack(AP_TAG, x, y, min(energy, _F32_MAX))
-
-
-def decode_state(payload) -> tuple[float, float, float] | None:
-    """(x, y, E_local) from a broadcast, or None when malformed."""
-    if not isinstance(payload, (bytes, bytearray)) or len(payload) != _PACK.size:
-        return None
-    tag, x, y, e = _PACK.unpack(payload)
-    if tag != AP_TAG or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(e)):
-        return None
-    if e < 0.0:
-        return None
-    return x, y, e
 
 
 @register
@@ -230,7 +118,7 @@ class ApPolygon(App):
         self.avoid = formation.ActivationDistance(p, n, d)   # d_a and its adaptation (rf-polygon's)
         self._chir = avoidance and bool(p["chirality"]) and n >= 4
         self._k_c = float(p["chirality_k"])
-        self._chir_min = float(p["chirality_min_frac"]) * math.sin(_TWO_PI / n) if n >= 4 else 0.0
+        self._chir_min = float(p["chirality_min_frac"]) * math.sin(TWO_PI / n) if n >= 4 else 0.0
 
         self._rx_x = [0.0] * n
         self._rx_y = [0.0] * n
@@ -360,8 +248,9 @@ class ApPolygon(App):
             tx, ty = self._target_term(n)
             bx += c * tx + s * ty
             by += -s * tx + c * ty
-        if valid:
-            bx, by = self._keep_right_of(bx, by, valid)
+        if valid:                                       # jam resolution of 5. (rf-polygon's)
+            bx, by = keep_right(bx, by, self._nb_x, self._nb_y, valid, self._safety,
+                                self.drive.contact, self._keep_right)
         norm = math.hypot(bx, by)
         if norm > self._v_max:
             bx *= self._v_max / norm
@@ -369,7 +258,7 @@ class ApPolygon(App):
         v, w = drive.finish(bx, by / self._ell, dt)
 
         # --- energies and the d_a adaptation (4.) -------------------------------------------
-        e_tot = self._total_energy(t_s, e_loc)
+        e_tot = total_energy(e_loc, self._rx_e, self._rx_t, t_s - self._timeout)
         self.avoid.update(e_tot, inside, dt, adapt=self._links)
         self.e_local = e_loc
         self.e_total = e_tot
@@ -384,70 +273,21 @@ class ApPolygon(App):
         px, py, known = self._px, self._py, self._known
         if not (known[a] and known[b] and known[j]):
             return 0
-        ax, ay = px[a] - px[j], py[a] - py[j]
-        bx, by = px[b] - px[j], py[b] - py[j]
-        den = math.hypot(ax, ay) * math.hypot(bx, by)
-        if den < _TINY:
-            return 0
-        turn = (bx * ay - by * ax) / den
-        if turn > self._chir_min:
-            return 1
-        if turn < -self._chir_min:
-            return -1
-        return 0
+        return turn_sign(px[a] - px[j], py[a] - py[j], px[b] - px[j], py[b] - py[j], self._chir_min)
 
     def _chirality(self) -> tuple[float, float]:
         """Majority of the signs, and the pull to the mirror position if ours disagrees."""
         n = self.n_robots
         me = self.robot_id
-        total = first = sig = 0
-        for j in range(n):
-            sj = self._turn(j)
-            if j == me:
-                sig = sj                                 # = self._turn(me) (a function of the positions)
-            if sj:
-                total += sj
-                if not first:
-                    first = sj
-        major = 1 if total > 0 else (-1 if total < 0 else first)
-        self.sigma = sig
-        self.majority = major
+        signs = [self._turn(j) for j in range(n)]
+        self.sigma = sig = signs[me]
+        self.majority = major = majority(signs)
         if not sig or not major or sig == major:
             return 0.0, 0.0
         a, b = (me - 1) % n, (me + 1) % n
-        x, y = self._px[me], self._py[me]
-        ax, ay = self._px[a] - x, self._py[a] - y
-        ex, ey = self._px[b] - self._px[a], self._py[b] - self._py[a]
-        ee = ex * ex + ey * ey
-        if ee < _TINY:
-            return 0.0, 0.0
-        t = -(ax * ex + ay * ey) / ee                    # foot F of the perpendicular from x_i
-        fx, fy = ax + t * ex, ay + t * ey                # F - x_i; mirror q - x_i = 2 (F - x_i)
-        return 4.0 * self._k_c * fx, 4.0 * self._k_c * fy
-
-    def _keep_right_of(self, ux: float, uy: float, count: int) -> tuple[float, float]:
-        """Jam resolution of 5. (rf-polygon's): inside safety_m, the part a > 0 of u that
-        drives toward robot j is removed in proportion lam = (safety - r) / (safety - r_c),
-        r_c = 2 body + clearance, and keep_right * lam * a is added to the right of e_j."""
-        safety = self._safety
-        span = safety - self.drive.contact
-        bias = self._keep_right
-        nb_x, nb_y = self._nb_x, self._nb_y
-        for q in range(count):
-            x, y = nb_x[q], nb_y[q]
-            r = math.hypot(x, y)
-            if r >= safety:
-                continue
-            lam = (safety - r) / span if span > 0.0 else 1.0
-            if lam > 1.0:
-                lam = 1.0
-            cx, cy = x / r, y / r
-            a = ux * cx + uy * cy
-            if a > 0.0:
-                la = lam * a
-                ux += la * (bias * cy - cx)
-                uy -= la * (bias * cx + cy)
-        return ux, uy
+        px, py = self._px, self._py
+        pull = mirror_pull(px[a] - px[me], py[a] - py[me], px[b] - px[a], py[b] - py[a], self._k_c)
+        return pull if pull is not None else (0.0, 0.0)
 
     def _obstacles(self, obs: Observation, valid: int) -> tuple[float, float]:
         """Obstacle term of 2. in the body frame; adds governor constraints for the hits."""
@@ -457,8 +297,7 @@ class ApPolygon(App):
         kb = len(prox)
         if kb != self._beam_k:
             self._beam_k = kb
-            self._beam_c = [math.cos(_TWO_PI * i / kb) for i in range(kb)]
-            self._beam_s = [math.sin(_TWO_PI * i / kb) for i in range(kb)]
+            self._beam_c, self._beam_s = beam_trig(kb)
         lim = self._R
         pmax = obs.proximity_max_m
         if 0.0 < pmax < lim:
@@ -476,7 +315,7 @@ class ApPolygon(App):
                 rho = 0.0
             if self._ignore_robots and valid:
                 hx, hy = (body + rho) * bc[b], (body + rho) * bs[b]
-                if any((hx - nb_x[q]) ** 2 + (hy - nb_y[q]) ** 2 < reach2 for q in range(valid)):
+                if hits_robot(hx, hy, nb_x, nb_y, valid, reach2):
                     continue
             f = 2.0 * self._k_o * (rho - self._R)
             ox += f * bc[b]
@@ -530,12 +369,3 @@ class ApPolygon(App):
                 continue
             self._rx_x[src], self._rx_y[src], self._rx_e[src] = st
             self._rx_t[src] = obs.t_s
-
-    def _total_energy(self, t_s: float, e_local: float) -> float:
-        """E_tot = (own E_local + fresh received E_local) / 2."""
-        total = e_local
-        cutoff = t_s - self._timeout
-        for j in range(self.n_robots):
-            if j != self.robot_id and self._rx_t[j] >= cutoff:
-                total += self._rx_e[j]
-        return 0.5 * total

@@ -1,108 +1,22 @@
-"""flores: seed 002's saturated formation law with unstable-focus collision avoidance.
+"""flores: seed 002's saturated formation control with unstable-focus collision avoidance.
 
-Flores-Resendiz, Meza-Herrera, Aranda-Bricaire, "Formation control with collision avoidance for
-first-order multi-agent systems: experimental results", IFAC 2019 (ALGORITHMS.md "Seed 002").
-Tags: [SEED] from the seed text, [INF] ALGORITHMS.md's reconstruction, [OURS] our choice, with
-the reason. Ids are 0-based: our robot k is the seed's R_{k+1}. docs/flores.md has the
-measurements.
-
-1. Controlled point [SEED eqs. 21-25]. The law acts on the point z_i = p_i + ell h_i,
-   h_i = (cos theta_i, sin theta_i), ell = 0.15 m ahead of the wheel axle, whose velocity the
-   decoupling matrix A(theta) = [[cos, -ell sin], [sin, ell cos]] makes a free input:
-
-       [v; omega] = A^-1 u = [[cos th, sin th], [-sin th / ell, cos th / ell]] u,  z_dot = u
-
-   i.e. in the body frame v = u_x, omega = u_y / ell. theta stays uncontrolled [SEED].
-
-2. Formation term [SEED eqs. 4-5, 26], on the directed graph N_i (robot i listens to j in N_i):
-
-       z_i* = (1 / |N_i|) sum_{j in N_i} (z_j + c_ji),     gamma_i = -mu phi((z_i - z_i*) / s)
-
-   c_ji is R_i's desired position relative to R_j. phi is a componentwise saturation with
-   |phi| <= 1 and x phi(x) > 0 [SEED Definition 1]; the seed does not name it: "tanh" [INF,
-   default] or "sat" (clip to [-1, 1]). "Parametrised by unity gain" [SEED]: s = 1 m, so
-   |gamma_k| <= mu per component and gamma ~ -(mu / s) (z - z*) near the formation.
-   [OURS] a neighbour whose broadcast is older than radio_timeout_s is left out of the mean;
-   with none left gamma = 0 (hold rather than chase a stale target).
-
-3. Collision avoidance [SEED eqs. 6-10], over every robot j with delta_ij = 1:
-
-       beta_i = -eps sum_j delta_ij [p_ij - q_ij; p_ij + q_ij],  (p_ij, q_ij) = z_j - z_i
-              = eps sqrt(2) sum_j delta_ij R(pi/4) (z_i - z_j)
-
-   an unstable focus around each too-close robot: away from it and counter-clockwise (the
-   pair's relative position obeys r_dot = 2 eps sqrt(2) R(pi/4) r + bounded terms, seed eq. 12).
-   (The brief wrote beta without the minus; with p_ij = x_j - x_i that would be an attracting
-   focus, so the seed's sign is used.) The seed's theorem needs eps > 2 mu / d; __init__
-   refuses a smaller eps unless enforce_epsilon_condition is False. u_i = gamma_i + beta_i.
-
-   delta_ij [SEED eq. 9 + OURS]: 1 if |z_i - z_j| <= d + guard. The seed has guard = 0 and a
-   continuous-time proof; at 10 Hz two robots close up to 2 sqrt(2) mu dt = 0.14 m between
-   two looks, and the discontinuous field then chatters across the boundary inside it.
-   guard_m = 0.1 m switches the field on about one period early (measured, seed four-robot
-   run, ideal wheels, no governor or slew: min |z_i - z_j| 0.54 m without it, 0.62 m with it);
-   the formation's own distances (0.866, 1.5 m) stay outside d + guard.
-
-4. Where the positions come from [OURS]:
-   * own pose: obs.pose (the seed's motion capture). Without it there is no world frame:
-     gamma = 0, beta from range and bearing alone (centres), no broadcast.
-   * formation neighbours (gamma): the radio. Every tick each robot broadcasts its measured
-     pose, struct.pack("<Bfff", 0x46, x_m, y_m, theta_rad) (13 bytes, 0x46 = "F" tags the
-     format); receivers keep the latest per source with its arrival time. The seed's N_i need
-     not be within sensing range (the seed assumes R_i "can determine the position of a
-     specific set of neighbours"), and z_j needs theta_j, which only the radio carries.
-   * collision avoidance (beta): range and bearing first. The seed's agents "sense" the others
-     inside d (its M_i); range and bearing has no radio delay or loss and is relative, so
-     localisation noise in x, y does not enter and heading noise cancels (beta is rotated into
-     the world by theta_i and back by A^-1: we compute it in the body frame). The other's
-     point is z_j = p_j + ell h_j with h_j from its last broadcast heading (relative to ours);
-     without a fresh heading z_j = p_j. Readings with id -1 count, as centres. A robot heard on
-     the radio but not seen this tick is taken from its broadcast (repulsion_radio_fallback).
-
-5. Drive (class ``Drive``, shared with ap-polygon) [OURS]: the seed's robots accept any twist
-   at once; ours have wheel-speed and acceleration limits and bodies.
-   * wheel cap: (v, omega) scaled down together so neither wheel exceeds wheel_speed_frac *
-     max_wheel_speed_rad_s. Scaling (v, omega) scales z_dot = A (v, omega) by the same factor,
-     so the point keeps its commanded direction. |beta| reaches eps sqrt(2) d = 2.3 m/s per
-     close robot at the seed's values, three times what the wheels allow: near contacts the
-     law runs saturated.
-   * governor: toward every robot seen by range and bearing (centre distance r, bearing phi)
-     the closing speed v cos(phi) must let the robot stop within governor_share of the gap
-     g = r - 2 body - clearance after one period plus brake_lag_s (L), braking at
-     a = brake_accel_mps2: w L + w^2 / (2 a) <= share g. Only v is capped (turning does not move
-     the centre).
-   * slew: wheel set-points move by at most wheel_accel_rad_s2 * dt a tick, both wheels by the
-     same fraction; if the slewed speed still closes faster than the governor allows, the whole
-     budget goes to braking. With hostsim's motors (25 rad/s^2) a command the wheels cannot
-     follow would make the governor's braking curve a fiction.
-   Measured (docs/flores.md, 50 random 4-robot starts with hostsim's motor response): the
-   seed's law alone touched in 13 runs, without the governor 8, without the slew 1, with all
-   of 5. none.
-   governor = False and wheel_accel_rad_s2 = 0 leave the seed's law with only the wheel cap.
-
-Default formation [SEED Fig. 5 vectors, decoded in ALGORITHMS.md; the text says "square" but
-the vectors close into an equilateral triangle of side 1.5 m with R2 at its centroid]:
-neighbours = [[2], [0, 2], [0, 3], [1]] (seed N1 = {3}, N2 = {1, 3}, N3 = {1, 4}, N4 = {2});
-offsets, in units of formation_scale_m = 1.5 m, in the order of the neighbour lists:
-c_31 = (1/2, -sqrt3/2); c_12 = (-1/2, 1/(2 sqrt3)), c_32 = (0, -1/sqrt3);
-c_13 = (-1/2, sqrt3/2), c_43 = (1/2, sqrt3/2); c_24 = (-1/2, -1/(2 sqrt3)).
-Relative to R3 (our 2) at the origin: R1 (0.75, -1.299), R4 (-0.75, -1.299), R2 (0, -0.866).
+Each robot steers an off-axis point toward the consensus of its graph neighbours' broadcast
+points plus their offsets, saturated, and away from close robots with a rotating repulsion
+field. The law, its equations (numbered as the comments cite them) and the choices behind
+it: docs/flores.md.
 """
 from __future__ import annotations
 
 import math
 import operator
-import struct
 
-from ..app import App, Command, Geometry, Observation, radio_items, register
-from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, robot_defaults
+from ..app import App, Command, Observation, radio_items, register
+from ..control.drive import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params
+from ..control.radio import decode_pose, encode_pose, finite_pose
+from ..params import POSITIVE, ParamError, ParamSpec, robot_defaults
 
 _S3 = math.sqrt(3.0)
-_F32_MAX = 3.0e38
 _CHOICES = {"saturation": ("tanh", "sat")}
-
-POSE_TAG = 0x46                            # "F"
-_POSE = struct.Struct("<Bfff")             # tag, x_m, y_m, theta_rad: 13 bytes
 
 SEED_NEIGHBOURS = [[2], [0, 2], [0, 3], [1]]
 SEED_OFFSETS = [
@@ -111,157 +25,6 @@ SEED_OFFSETS = [
     [[-0.5, _S3 / 2.0], [0.5, _S3 / 2.0]],                 # R3 <- R1, R4: c_13, c_43
     [[-0.5, -1.0 / (2.0 * _S3)]],                          # R4 <- R2: c_24
 ]
-
-
-def finite_pose(pose) -> tuple[float, float, float] | None:
-    """(x, y, theta) as floats if ``pose`` is three finite numbers, else None."""
-    try:
-        x, y, th = pose
-        x, y, th = float(x), float(y), float(th)
-    except (TypeError, ValueError):
-        return None
-    if math.isfinite(x) and math.isfinite(y) and math.isfinite(th):
-        return x, y, th
-    return None
-
-
-def encode_pose(x: float, y: float, theta: float) -> bytes | None:
-    """The 13-byte pose broadcast, or None when a value does not fit a float32."""
-    if max(abs(x), abs(y), abs(theta)) > _F32_MAX:
-        return None
-    return _POSE.pack(POSE_TAG, x, y, theta)
-
-
-def decode_pose(payload) -> tuple[float, float, float] | None:
-    """(x, y, theta) from a pose broadcast, or None when malformed."""
-    if not isinstance(payload, (bytes, bytearray)) or len(payload) != _POSE.size:
-        return None
-    tag, x, y, th = _POSE.unpack(payload)
-    if tag != POSE_TAG:
-        return None
-    return finite_pose((x, y, th))
-
-
-class Drive:
-    """Body twist -> feasible twist for a differential drive: wheel cap, closing-speed
-    governor, wheel slew limit (flores docstring 5.). One instance per robot (it remembers the
-    last wheel set-points). Standard library only."""
-
-    def __init__(self, geometry: Geometry, wheel_speed_frac: float = 1.0,
-                 governor: bool = True, clearance_m: float = 0.04, share: float = 0.5,
-                 brake_accel_mps2: float = 1.5, brake_lag_s: float = 0.15,
-                 wheel_accel_rad_s2: float = 25.0) -> None:
-        self.r_w = geometry.wheel_radius_m
-        self.half_axle = 0.5 * geometry.axle_m
-        self.wheel_max = wheel_speed_frac * geometry.max_wheel_speed_rad_s
-        self.governor = governor
-        self.contact = 2.0 * geometry.body_radius_m + clearance_m
-        self.clearance = clearance_m
-        self.share = share
-        self.brake = max(brake_accel_mps2, 1e-9)
-        self.brake_lag = max(brake_lag_s, 0.0)
-        self.wheel_acc = wheel_accel_rad_s2
-        self.wl = self.wr = 0.0                       # last commanded wheel set-points, rad/s
-        self.v_fwd = self.v_back = math.inf           # this tick's governor caps, m/s
-        self.lag = 0.0
-        self.saturated = self.governed = False
-
-    def begin(self, dt: float) -> None:
-        """Start a tick: clear the governor caps."""
-        self.v_fwd = self.v_back = math.inf
-        self.lag = (dt if dt > 0.0 else 0.0) + self.brake_lag
-
-    def constrain(self, cos_dir: float, gap_m: float) -> None:
-        """Something lies in body direction with cosine ``cos_dir`` (to the heading) at ``gap_m``
-        (the distance the robot may still close in): cap the speed toward it."""
-        if not self.governor or abs(cos_dir) < 1e-9:
-            return
-        if gap_m <= 0.0:
-            cap = 0.0
-        else:
-            a = self.brake
-            lag = self.lag
-            cap = a * (math.sqrt(lag * lag + 2.0 * self.share * gap_m / a) - lag) / abs(cos_dir)
-        if cos_dir > 0.0:
-            if cap < self.v_fwd:
-                self.v_fwd = cap
-        elif cap < self.v_back:
-            self.v_back = cap
-
-    def constrain_robot(self, range_m: float, cos_dir: float) -> None:
-        """A robot body at centre distance range_m: gap = range - 2 body - clearance."""
-        self.constrain(cos_dir, range_m - self.contact)
-
-    def finish(self, v: float, w: float, dt: float) -> tuple[float, float]:
-        """The twist (v m/s, w rad/s) to command: capped, governed, slewed."""
-        r, h = self.r_w, self.half_axle
-        top = max(abs(v - h * w), abs(v + h * w)) / r
-        self.saturated = top > self.wheel_max
-        if self.saturated:
-            k = self.wheel_max / top
-            v *= k
-            w *= k
-        self.governed = v > self.v_fwd or -v > self.v_back
-        v = self._govern(v)
-        if self.wheel_acc > 0.0:
-            wl, wr = self._slew(v, w, dt)
-            vs = 0.5 * r * (wl + wr)
-            cap = self._govern(vs)
-            if abs(cap) < abs(vs) - 1e-9:
-                # The slew kept more speed toward something than the governor allows: spend
-                # the whole budget on braking, hold the old turn rate.
-                wl, wr = self._slew(cap, r * (self.wr - self.wl) / (2.0 * h), dt)
-        else:
-            wl, wr = (v - h * w) / r, (v + h * w) / r
-        self.wl, self.wr = wl, wr
-        return 0.5 * r * (wl + wr), r * (wr - wl) / (2.0 * h)
-
-    def _govern(self, v: float) -> float:
-        if v > self.v_fwd:
-            return self.v_fwd
-        if -v > self.v_back:
-            return -self.v_back
-        return v
-
-    def _slew(self, v: float, w: float, dt: float) -> tuple[float, float]:
-        """Wheel set-points for (v, w), moved from the last ones by at most wheel_acc * dt,
-        both wheels by the same fraction (the body keeps the commanded curvature)."""
-        wl = (v - self.half_axle * w) / self.r_w
-        wr = (v + self.half_axle * w) / self.r_w
-        dl, dr = wl - self.wl, wr - self.wr
-        step = max(abs(dl), abs(dr))
-        lim = self.wheel_acc * (dt if dt > 0.0 else 0.0)
-        if step > lim:
-            f = lim / step
-            wl, wr = self.wl + f * dl, self.wr + f * dr
-        return wl, wr
-
-
-def drive_from_params(p: dict, geometry: Geometry) -> Drive:
-    """A ``Drive`` configured from the drive parameters both apps share."""
-    return Drive(geometry, float(p["wheel_speed_frac"]), bool(p["governor"]),
-                 float(p["clearance_m"]), float(p["governor_share"]),
-                 float(p["brake_accel_mps2"]), float(p["brake_lag_s"]),
-                 float(p["wheel_accel_rad_s2"]))
-
-
-DRIVE_ROBOT_PARAMS = {"wheel_accel_rad_s2": "max_wheel_accel_rad_s2"}   # the robot's own: App.ROBOT_PARAMS
-
-
-DRIVE_RANGES = {"wheel_speed_frac": NON_NEGATIVE, "governor_share": UNIT}   # the drive's own rules
-
-DRIVE_DEFAULTS: dict = {
-    "wheel_speed_frac": 1.0,          # 1, wheel speed limit / geometry's maximum
-    "governor": True,                 # cap the closing speed toward robots (5.)
-    "clearance_m": 0.04,              # m, rim-to-rim gap the governor keeps
-    "governor_share": 0.5,            # 1, fraction of a gap this robot may use up
-    "brake_accel_mps2": 1.5,          # m/s^2, braking the governor assumes (hostsim's
-                                      # wheels: 25 rad/s^2 * 0.06 m)
-    "brake_lag_s": 0.15,              # s, added to the period before braking counts (motor
-                                      # lag 0.05 s and margin; rf-polygon's value)
-    "wheel_accel_rad_s2": 25.0,       # rad/s^2, slew limit of the wheel set-points (default:
-                                      # the robot's Geometry.max_wheel_accel_rad_s2); 0: off
-}
 
 
 @register
