@@ -1,6 +1,7 @@
 """Tests of the ap-polygon app (seed 000, Absolute Position algorithm): unit tests of the law on
-fixed observations, and formation runs in tests/pose_harness.py (10 Hz, localisation, ideal
-range and bearing, a radio with delay and loss)."""
+fixed observations, and formation runs of the built-in ``ap-polygon`` scenario in process
+(tools.inprocess.run_swarm: hostsim's motors, bodies, localisation, sensors and radio, with the
+radio's delay and loss as ``--delay``/``--loss`` set them)."""
 from __future__ import annotations
 
 import math
@@ -15,12 +16,11 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))    # repo root, for firmware_py
-sys.path.insert(0, str(Path(__file__).resolve().parent))        # tests/, for pose_harness
-
-import pose_harness as H  # noqa: E402
 from firmware_py import formation as F  # noqa: E402
-from firmware_py.app import APPS, Geometry, Neighbour  # noqa: E402
+from firmware_py.app import APPS, Geometry, Neighbour, Observation  # noqa: E402
 from firmware_py.apps.ap_polygon import ApPolygon, decode_state, encode_state  # noqa: E402
+from tools import metrics as mt  # noqa: E402
+from tools.inprocess import Settled, SwarmRun, run_swarm  # noqa: E402
 
 GEO = Geometry()
 BARE = {"governor": False, "wheel_accel_rad_s2": 0.0}     # the law's own output
@@ -35,24 +35,33 @@ def make(robot_id=0, n=3, **params) -> ApPolygon:
 def obs(pose=(0.0, 0.0, 0.0), others=(), neighbours=(), prox=None, t_s=0.0, radio=None):
     """others: (id, x, y, E_local) broadcasts received this tick."""
     rx = [(j, encode_state(x, y, e)) for j, x, y, e in others] if radio is None else radio
-    return H.PoseObservation(t_s=t_s, dt_s=0.1, pose=pose, radio=rx,
-                             neighbours=[Neighbour(j, r, b) for j, r, b in neighbours],
-                             proximity_m=list(prox or [0.5] * 8), proximity_max_m=0.5)
+    return Observation(t_s=t_s, dt_s=0.1, pose=pose, radio=rx,
+                       neighbours=[Neighbour(j, r, b) for j, r, b in neighbours],
+                       proximity_m=list(prox or [0.5] * 8), proximity_max_m=0.5)
 
 
-def octagon_metrics(n, d=1.0):
+def run_polygon(n, seed, delay_ms=0.0, loss=0.0, t_max=60.0, cli=None) -> SwarmRun:
+    """The ap-polygon scenario (its localisation noise 0.01 m / 0.01 rad, hostsim's motors) with n
+    robots and run seed ``seed``; radio ``delay_ms`` and ``loss`` as --delay/--loss set them. Stops
+    once E_D and shape error have stayed below 0.01 for 2 s."""
     edges = F.polygon_edges(n)
-    return H.FormationMetrics(F.polygon_positions(n, d), edges,
-                              [F.polygon_desired_distance(n, d, i, j) for i, j in edges],
-                              rotation=True, scale_m=d)
+    desired = np.array([F.polygon_desired_distance(n, 1.0, i, j) for i, j in edges])
+    shape = np.array(F.polygon_positions(n, 1.0))
+
+    def worst(sim):
+        e = mt.formation_error_series(sim.poses[None], edges, desired)[0]
+        return max(e, mt.shape_error(sim.poses[:, :2], shape, 1.0))
+    keys = {"run.robots": n, "run.seed": seed, "run.duration_s": t_max,
+            "faults.radio.delay_ms": float(delay_ms), "faults.radio.loss": float(loss), **(cli or {})}
+    return run_swarm("ap-polygon", keys, stop=Settled(worst, 0.01, 2.0, 10.0))
 
 
-def run_polygon(n, seed, delay=0, loss=0.0, t_max=60.0, params=None, motors=False,
-                noise=(0.0, 0.0)):
-    apps = H.make_apps(ApPolygon, n, params, seed)
-    return H.run(apps, H.random_start(n, seed), t_max, radio=H.Radio(n, delay, loss, seed),
-                 metrics=octagon_metrics(n), stop_thr=0.01, motors=motors, pose_noise=noise,
-                 seed=seed)
+def converged_at(r: SwarmRun, thr: float = 0.05):
+    return mt.convergence_time(r.t, np.maximum(r.e_d(), r.shape_error()), thr)
+
+
+def ends(r: SwarmRun):
+    return float(r.e_d()[-1]), float(r.shape_error()[-1])
 
 
 # --------------------------------------------------------------------------- parameters, radio
@@ -217,29 +226,33 @@ def test_target_from_goal_beacon_is_placed_with_the_own_pose_and_remembered():
 @pytest.mark.parametrize("seed", range(8))
 def test_octagon_from_random_starts(seed):
     res = run_polygon(8, seed, t_max=40.0)
-    t = res.converged_at(0.05)
-    assert t is not None and t < 30.0, (t, res.e_d[-1], res.shape[-1])
-    assert res.collisions == 0
+    t = converged_at(res)
+    assert t is not None and t < 30.0, (t, ends(res))
+    assert res.metrics()[0]["collisions"] == 0
 
 
-@pytest.mark.parametrize("delay,loss", [(5, 0.0), (0, 0.2)])
+@pytest.mark.parametrize("delay_ms,loss", [(500.0, 0.0), (0.0, 0.2)])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_octagon_with_radio_delay_and_loss(seed, delay, loss):
-    """0.5 s extra delay (broadcasts 0.6 s old on arrival) or 20 % loss per copy."""
-    res = run_polygon(8, seed, delay=delay, loss=loss, t_max=60.0)
-    assert res.converged_at(0.05) is not None, (res.e_d[-1], res.shape[-1])
-    assert res.collisions == 0
+def test_octagon_with_radio_delay_and_loss(seed, delay_ms, loss):
+    """0.5 s extra radio delay, or 20 % loss per copy."""
+    res = run_polygon(8, seed, delay_ms=delay_ms, loss=loss, t_max=60.0)
+    assert converged_at(res) is not None, ends(res)
+    m = res.metrics()[0]
+    assert m["collisions"] == 0
     if loss:
-        assert 0.15 < res.radio.lost / res.radio.sent < 0.25
+        radio = m["links"]["radio"]
+        assert 0.15 < radio["dropped"] / (radio["dropped"] + radio["delivered"]) < 0.25, radio
 
 
 def test_triangle_with_half_second_delay():
     """Seed 000 Table 3b: 3 robots, 0.5 s communication delay, about 9 s (ours in docs)."""
-    times = [run_polygon(3, seed, delay=5, t_max=30.0).converged_at(0.05) for seed in range(5)]
+    times = [converged_at(run_polygon(3, seed, delay_ms=500.0, t_max=30.0)) for seed in range(5)]
     assert all(t is not None and t < 15.0 for t in times), times
 
 
-def test_octagon_with_motors_and_noise():
-    res = run_polygon(8, 0, t_max=60.0, motors=True, noise=(0.01, 0.01))
-    assert res.converged_at(0.05) is not None
-    assert res.collisions == 0
+def test_octagon_with_exact_localisation():
+    """The scenario's localisation noise (0.01 m, 0.01 rad) off: it converges as well."""
+    res = run_polygon(8, 0, t_max=60.0, cli={"sensors.pose.position_noise_m": 0.0,
+                                             "sensors.pose.heading_noise_rad": 0.0})
+    assert converged_at(res) is not None, ends(res)
+    assert res.metrics()[0]["collisions"] == 0

@@ -1,6 +1,6 @@
 """Tests of the flores app (seed 002, Flores-Resendiz et al.): unit tests of the law on fixed
-observations, and the seed's four-robot experiment in tests/pose_harness.py (10 Hz,
-localisation, ideal range and bearing, radio with last tick's broadcasts)."""
+observations, and the seed's four-robot experiment as the flores-four scenario in process
+(tools.inprocess.run_swarm: hostsim's motors, bodies, localisation and radio)."""
 from __future__ import annotations
 
 import math
@@ -15,10 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))    # repo root, for firmware_py
-sys.path.insert(0, str(Path(__file__).resolve().parent))        # tests/, for pose_harness
-
-import pose_harness as H  # noqa: E402
-from firmware_py.app import APPS, Geometry, Neighbour  # noqa: E402
+from firmware_py.app import APPS, Geometry, Neighbour, Observation  # noqa: E402
+from tools import metrics as mt  # noqa: E402
+from tools.inprocess import SwarmRun, run_swarm  # noqa: E402
 from firmware_py.apps.flores import (SEED_NEIGHBOURS, SEED_OFFSETS, Flores,  # noqa: E402
                                      decode_pose, encode_pose)
 
@@ -31,6 +30,11 @@ ALL_PAIRS = [(i, j) for i in range(4) for j in range(i + 1, 4)]
 SEED_STARTS = np.array([[-1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [1.0, 1.0]])
 BARE = {"governor": False, "wheel_accel_rad_s2": 0.0}     # the law alone (plus the wheel cap)
 SEEDLIKE = {**BARE, "guard_m": 0.0}                        # ... and the seed's delta_ij
+# Closed-loop bounds on hostsim's motors, measured 18.0 s and 0.414 m (the kinematic harness,
+# wheels without lag: 16.1 s, 0.54 m, bound 0.52): the lagging, acceleration-limited wheels let
+# the points close further before the repulsion turns them, as in docs/flores.md.
+SEEDLIKE_CONV_S, SEEDLIKE_MIN_ALPHA_M = 20.0, 0.40
+NOISE_MIN_ALPHA_M = 0.36                  # measured 0.386 m (harness without motor lag: bound 0.40)
 
 
 def make(robot_id=0, n=4, **params) -> Flores:
@@ -38,8 +42,8 @@ def make(robot_id=0, n=4, **params) -> Flores:
 
 
 def obs(pose=(0.0, 0.0, 0.0), neighbours=(), radio=(), t_s=0.0):
-    return H.PoseObservation(t_s=t_s, dt_s=0.1, pose=pose, radio=list(radio),
-                             neighbours=[Neighbour(j, r, b) for j, r, b in neighbours])
+    return Observation(t_s=t_s, dt_s=0.1, pose=pose, radio=list(radio),
+                       neighbours=[Neighbour(j, r, b) for j, r, b in neighbours])
 
 
 def pose_msg(x, y, th=0.0):
@@ -235,70 +239,90 @@ def test_payload_is_small_and_round_trips():
 
 
 # --------------------------------------------------------------------------- dynamics
-def alpha_distances(res: H.RunResult) -> np.ndarray:
+# The flores-four scenario in process (tools.inprocess.run_swarm): hostsim's motors (lag and
+# acceleration limit, always on), bodies, walls of the seed's 3.6 m x 4.8 m workspace and its
+# motion-capture localisation (0.001 m, 0.002 rad unless set).
+def offaxis(poses: np.ndarray, ell: float = 0.15) -> np.ndarray:
+    return poses[..., :2] + ell * np.stack([np.cos(poses[..., 2]), np.sin(poses[..., 2])], axis=-1)
+
+
+def alpha_distances(res: SwarmRun) -> np.ndarray:
     """(T, 6) distances between the off-axis points, pairs in ALL_PAIRS order."""
-    a = res.poses[..., :2] + 0.15 * np.stack([np.cos(res.poses[..., 2]),
-                                               np.sin(res.poses[..., 2])], axis=-1)
+    a = offaxis(res.poses)
     return np.stack([np.hypot(*(a[:, i] - a[:, j]).T) for i, j in ALL_PAIRS], axis=1)
 
 
-def run_four(params=None, motors=False, heading=0.0, t_max=60.0, noise=(0.0, 0.0)):
-    poses = np.column_stack([SEED_STARTS, np.full(4, heading)])
-    metrics = H.FormationMetrics(SHAPE, ALL_PAIRS, rotation=False, scale_m=L)
-    return H.run(H.make_apps(Flores, 4, params), poses, t_max, motors=motors, metrics=metrics,
-                 metric_points=lambda p: H.offaxis_points(p, 0.15), pose_noise=noise)
+def converged_at(res: SwarmRun, thr: float = 0.02):
+    """E_D (all pairs, off-axis points) and the translation-only shape error (the formation's
+    orientation is fixed in the world) both below thr to the end."""
+    a = offaxis(res.poses)
+    resid = (a - a.mean(axis=1, keepdims=True)) - (SHAPE - SHAPE.mean(axis=0))
+    shape = np.sqrt(np.mean(np.sum(resid * resid, axis=-1), axis=1)) / L
+    return mt.convergence_time(res.t, np.maximum(res.e_d(), shape), thr)
+
+
+def run_four(params=None, heading=0.0, t_max=60.0, noise=None, poses=None, n=4, cli=None) -> SwarmRun:
+    keys = {"run.duration_s": t_max, "run.robots": n, **(cli or {})}
+    if poses is None:
+        poses = np.column_stack([SEED_STARTS, np.full(4, heading)])
+    keys.update({"start.mode": "poses", "start.poses": [list(map(float, p)) for p in poses]} if len(poses)
+                else {"start.poses": []})
+    if noise is not None:
+        keys.update({"sensors.pose.position_noise_m": noise[0], "sensors.pose.heading_noise_rad": noise[1]})
+    keys.update({f"app.params.{k}": v for k, v in (params or {}).items()})
+    return run_swarm("flores-four", keys)
 
 
 def check_four(res, conv_max_s, min_alpha, tol=0.01):
-    t = res.converged_at(0.02)
+    t = converged_at(res)
     assert t is not None and t <= conv_max_s, t
     fin = alpha_distances(res)[-1]
     want = [L / S3 if 1 in p else L for p in ALL_PAIRS]
     np.testing.assert_allclose(fin, want, atol=tol)
-    assert alpha_distances(res).min() >= min_alpha
-    assert res.collisions == 0
+    assert alpha_distances(res).min() >= min_alpha, alpha_distances(res).min()
+    assert res.metrics()[0]["collisions"] == 0
 
 
 def test_flores_four_reproduction():
     """Seed 002 section 4.2: starts (-1, 1), (1, -1), (-1, -1), (1, 1), headings 0 (missing in
-    the seed). Measured (docs/flores.md): converged 23.2 s, min point distance 0.47 m,
-    min centre distance 0.44 m."""
+    the seed), the scenario as ``shoal run flores-four`` runs it (docs/fidelity.md: converged
+    26.2 s, closest off-axis points 0.376 m, closest centres 0.458 m; the kinematic harness, no
+    motor lag, had 23.2 s, 0.47 m, 0.44 m and bounded the points at 0.44 m)."""
     res = run_four()
-    check_four(res, 30.0, 0.44)
-    assert res.min_pair_m.min() > 0.40
+    check_four(res, 30.0, 0.35)
+    assert res.min_pair_m().min() > 0.40
 
 
 def test_flores_four_seedlike_law():
-    """The seed's law alone (guard 0, no governor, no slew): converged 16.1 s, min point
-    distance 0.54 m (ALGORITHMS.md [SIM], first order: 0.647 m)."""
+    """The seed's law alone (guard 0, no governor, no slew) on hostsim's motors (the harness,
+    without motor lag: converged 16.1 s, min point distance 0.54 m; ALGORITHMS.md [SIM], first
+    order: 0.647 m)."""
     res = run_four(SEEDLIKE)
-    check_four(res, 20.0, 0.52)
+    check_four(res, SEEDLIKE_CONV_S, SEEDLIKE_MIN_ALPHA_M)
 
 
-def test_flores_four_with_motors_and_noise():
-    """hostsim's wheel response and 1 cm / 0.01 rad localisation noise."""
-    res = run_four(motors=True)
-    check_four(res, 30.0, 0.35)
+def test_flores_four_with_localisation_noise():
+    """1 cm / 0.01 rad localisation noise instead of motion capture's."""
     res = run_four(noise=(0.01, 0.01))
-    check_four(res, 35.0, 0.40, tol=0.03)
+    check_four(res, 35.0, NOISE_MIN_ALPHA_M, tol=0.03)
 
 
 def test_head_on_swap_without_collision():
     """Two robots that must swap places pass each other (the focus breaks the symmetry)."""
     params = {"neighbours": [[1], [0]], "offsets": [[[1.0, 0.0]], [[-1.0, 0.0]]]}
     poses = np.array([[-0.6, 0.0, 0.0], [0.6, 0.0, math.pi]])
-    res = H.run(H.make_apps(Flores, 2, params), poses, 30.0, motors=True)
-    a = H.offaxis_points(res.final_poses, 0.15)
+    res = run_four(params, poses=poses, n=2, t_max=30.0, cli={"formation.shape": "none"})
+    a = offaxis(res.poses[-1])
     np.testing.assert_allclose(a[0] - a[1], [1.5, 0.0], atol=0.02)
-    assert res.collisions == 0 and res.min_pair_m.min() > 0.36
+    assert res.metrics()[0]["collisions"] == 0 and res.min_pair_m().min() > 0.36
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_random_starts_converge_without_contact(seed):
-    """4 robots uniform in a 3 m square (>= 0.7 m apart, uniform headings), motors on."""
-    metrics = H.FormationMetrics(SHAPE, ALL_PAIRS, rotation=False, scale_m=L)
-    res = H.run(H.make_apps(Flores, 4), H.random_start(4, seed, arena_m=3.0, min_sep_m=0.7),
-                60.0, motors=True, metrics=metrics,
-                metric_points=lambda p: H.offaxis_points(p, 0.15))
-    assert res.converged_at(0.02) is not None
-    assert res.collisions == 0 and res.min_pair_m.min() > 0.38
+    """4 robots uniform in a 3 m square (>= 0.7 m apart, uniform headings): the scenario's random
+    start with run seed ``seed``."""
+    res = run_four(poses=[], t_max=60.0, cli={"run.seed": seed, "start.mode": "random",
+                                              "start.area": [-1.5, -1.5, 1.5, 1.5],
+                                              "start.min_separation_m": 0.7})
+    assert converged_at(res) is not None
+    assert res.metrics()[0]["collisions"] == 0 and res.min_pair_m().min() > 0.38

@@ -1,7 +1,8 @@
 """Tests of firmware_py.formation and the rf-polygon app (seed 000, Robot Frame algorithm).
 
-Unit tests feed the law fixed observations; the dynamic tests run tests/rf_harness.py, an
-in-process kinematic simulation (10 Hz, ideal range-and-bearing, all-to-all radio).
+Unit tests feed the law fixed observations; the closed-loop tests run the built-in ``polygon``
+scenario in process (tools.inprocess.run_swarm: hostsim's motors, bodies, sensors and radio, the
+firmware runtime; the same trajectory as ``shoal run``).
 """
 from __future__ import annotations
 
@@ -17,13 +18,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))    # repo root, for firmware_py
-sys.path.insert(0, str(Path(__file__).resolve().parent))        # tests/, for rf_harness
-
-import rf_harness as H  # noqa: E402
 from firmware_py import formation as F  # noqa: E402
 from firmware_py.app import APPS, Command, Geometry, Neighbour, Observation, get_app  # noqa: E402
 from firmware_py.apps.rf_polygon import (MODE_COLLISION, MODE_FREE, MODE_OBSTACLE,  # noqa: E402
                                          RfPolygon)
+from tools import metrics as mt  # noqa: E402
+from tools.inprocess import Settled, Still, SwarmRun, run_swarm  # noqa: E402
 
 GEO = Geometry()
 D = 1.0
@@ -500,11 +500,25 @@ def test_stall_kick_is_random_through_rng_and_reproducible():
 
 
 # ----------------------------------------------------------------------------------------
-# harness metrics
+# the formation metrics the closed-loop tests use (tools.metrics, as metrics.json has them)
 # ----------------------------------------------------------------------------------------
+class _Metrics:
+    def __init__(self, n: int, d: float = D) -> None:
+        self.edges = F.polygon_edges(n)
+        self.desired = np.array([F.polygon_desired_distance(n, d, i, j) for i, j in self.edges])
+        self.shape = np.array(F.polygon_positions(n, d))
+        self.d = d
+
+    def e_d(self, pos: np.ndarray) -> float:
+        return float(mt.formation_error_series(np.asarray(pos)[None, :, :2], self.edges, self.desired)[0])
+
+    def shape_error(self, pos: np.ndarray) -> float:
+        return mt.shape_error(np.asarray(pos)[:, :2], self.shape, self.d)
+
+
 def test_metrics_invariances_and_fold_detection():
     n = 8
-    m = H.PolygonMetrics(n, D)
+    m = _Metrics(n)
     pts = np.array(F.polygon_positions(n, D))
     c, s = math.cos(1.1), math.sin(1.1)
     moved = pts @ np.array([[c, s], [-s, c]]) + [3.0, -2.0]
@@ -530,31 +544,66 @@ def test_metrics_invariances_and_fold_detection():
 
 
 # ----------------------------------------------------------------------------------------
-# closed loop (tests/rf_harness.py)
+# closed loop (the polygon scenario in process: tools.inprocess.run_swarm)
 # ----------------------------------------------------------------------------------------
-# Measured with tests/rf_harness.py, 8 robots, random 4 m x 4 m starts, 60 s:
-#   avoidance=False, seeds 0..99: 19 true octagons, 81 false formations (17 / 83 with motors),
-#     all at POSITIVE energy (E_D 0.114..0.210, shape error >= 1.01: mostly the "double cover"
-#     in which robots i and i+4 share a corner of a square, and figure eights); 0 folded
-#     (E_D < 0.05): for this graph the lowest false minimum has E_D = 0.114;
-#   avoidance on, seeds 0..299: 300/300 true octagons, convergence median 9.3 s, 90 % 14.4 s,
-#     max 21.8 s, closest approach 0.400 m (motors: median 9.8 s, max 38.1 s, 0.387 m).
-FALSE_SEEDS = range(10)        # seeds 0..9: 9 false formations without avoidance (seed 1 is true)
+def closed_loop(n: int, seed: int, params: dict | None = None, t_max_s: float = 60.0, poses=None,
+                stop_e_d: float | None = 0.01, stop_shape: float = 0.01, still_s: float | None = None,
+                cli: dict | None = None) -> SwarmRun:
+    """The built-in ``polygon`` scenario with n robots, run seed ``seed`` (its random start in the
+    4 m x 4 m square), app params ``params``, for t_max_s; it stops early once E_D < stop_e_d and
+    shape error < stop_shape held 2 s (None: never), or (``still_s``) once no robot moved 1 cm in
+    that long (a run that cannot leave a standstill, e.g. without avoidance)."""
+    keys = {"run.robots": n, "run.seed": seed, "run.duration_s": t_max_s, **(cli or {})}
+    keys.update({f"app.params.{k}": v for k, v in (params or {}).items()})
+    if poses is not None:
+        keys.update({"start.mode": "poses", "start.poses": [list(map(float, p)) for p in poses]})
+    m = _Metrics(n)
+    stops = []
+    if stop_e_d is not None:
+        stops.append(Settled(lambda sim: max(m.e_d(sim.poses) / stop_e_d, m.shape_error(sim.poses) / stop_shape),
+                             1.0, 2.0, 10.0))
+    if still_s is not None:
+        stops.append(Still(still_s, 10.0))
+    return run_swarm("polygon", keys, stop=(lambda *a: any([f(*a) for f in stops])) if stops else None)
+
+
+def final(r: SwarmRun) -> tuple[float, float]:
+    """(E_D, shape error) at the end."""
+    return float(r.e_d()[-1]), float(r.shape_error()[-1])
+
+
+def true_polygon(r: SwarmRun) -> bool:
+    return max(final(r)) < 0.05
+
+
+def converged_at(r: SwarmRun, thr: float = 0.05) -> float | None:
+    """First time from which E_D < thr and shape error < thr hold to the end, or None."""
+    return mt.convergence_time(r.t, np.maximum(r.e_d(), r.shape_error()), thr)
+
+
+# Measured in process (the polygon scenario: hostsim's motors, bodies, sensors), 8 robots, the
+# scenario's random 4 m x 4 m starts, seeds 0..9 (tests/rf_harness.py's kinematic figures, which
+# docs/rf-polygon.md quotes for 300 starts, were: 81/100 false without avoidance, all true with):
+#   avoidance=False, 30 s: 10 of 10 false formations (harness: 9 of 10), E_D 0.115..0.211, shape
+#     error >= 1.007 (none folded: E_D > 0.05 in each);
+#   avoidance on: 10/10 true octagons, converged at 7.0..17.5 s (median 10.9 s; harness seeds
+#     0..299: median 9.3 s, max 21.8 s), closest approach 0.400 m (harness 0.400 m), no collision.
+FALSE_SEEDS = range(10)
 
 
 def test_false_formations_without_avoidance_and_none_with_it():
-    without = [H.run(8, s, {"avoidance": False}, t_max_s=30.0) for s in FALSE_SEEDS]
-    false = [r for r in without if r.final_shape > 0.05]
-    assert len(false) >= 6                                  # measured 9 of 10
+    without = [closed_loop(8, s, {"avoidance": False}, t_max_s=30.0, still_s=3.0) for s in FALSE_SEEDS]
+    false = [r for r in without if final(r)[1] > 0.05]
+    assert len(false) >= 6, [final(r) for r in without]
     for r in false:   # the metrics catch each one; the edges alone do not look converged
-        assert not r.true_polygon and r.final_e_d > 0.05
-    for motors in (False, True):
-        with_av = [H.run(8, s, {}, t_max_s=60.0, motors=motors) for s in FALSE_SEEDS]
-        for r in with_av:
-            assert r.true_polygon, (motors, r.seed, r.final_e_d, r.final_shape)
-            assert r.converged_at() is not None and r.converged_at() < 40.0
-            assert r.min_pair_overall_m > 2 * GEO.body_radius_m
-        assert not any(r.folded for r in with_av)
+        assert not true_polygon(r) and final(r)[0] > 0.05
+    with_av = [closed_loop(8, s, {}, t_max_s=60.0) for s in FALSE_SEEDS]
+    for s, r in zip(FALSE_SEEDS, with_av):
+        assert true_polygon(r), (s, final(r))
+        assert converged_at(r) is not None and converged_at(r) < 40.0
+        assert r.min_pair_m().min() > 2 * GEO.body_radius_m
+        assert r.metrics()[0]["collisions"] == 0
+        assert not (final(r)[0] < 0.05 < final(r)[1])                    # not folded
 
 
 @pytest.mark.parametrize("n,seeds,t_max", [(3, (0, 1), 30), (4, (0, 1, 2), 30), (5, (0, 1, 2), 30),
@@ -562,27 +611,28 @@ def test_false_formations_without_avoidance_and_none_with_it():
                                            (10, (0, 1), 60), (11, (0,), 90), (12, (0, 1), 120)])
 def test_converges_for_n(n, seeds, t_max):
     for s in seeds:
-        r = H.run(n, s, {}, t_max_s=t_max, stop_e_d=0.04, stop_shape=0.04)
-        assert r.true_polygon, (n, s, r.final_e_d, r.final_shape)
-        assert r.min_pair_overall_m > 2 * GEO.body_radius_m
+        r = closed_loop(n, s, {}, t_max_s=t_max, stop_e_d=0.04, stop_shape=0.04)
+        assert true_polygon(r), (n, s, final(r))
+        assert r.min_pair_m().min() > 2 * GEO.body_radius_m and r.metrics()[0]["collisions"] == 0
 
 
 def test_true_polygon_start_stays():
     n = 8
     poses = np.zeros((n, 3))
-    poses[:, :2] = np.array(F.polygon_positions(n, D)) + 2.0
+    poses[:, :2] = np.array(F.polygon_positions(n, D)) - np.array(F.polygon_positions(n, D)).mean(axis=0)
     poses[:, 2] = np.linspace(0, 6, n)
-    r = H.run(n, 0, {}, poses=poses, t_max_s=20.0, stop_e_d=None)
+    r = closed_loop(n, 0, {}, poses=poses, t_max_s=20.0, stop_e_d=None)
+    shape = r.shape_error()
     # The seed's large initial d_a (0.35 n d = 2.8 m > d_3 = 2.41 m) repels the i±3 pairs
     # until the adaptation has shrunk it: a short transient (measured peak 0.088 at 0.2 s).
-    assert r.shape.max() < 0.15 and r.shape[30:].max() < 0.05 and r.final_shape < 0.01
+    assert shape.max() < 0.15 and shape[30:].max() < 0.05 and shape[-1] < 0.01
     assert all(a.avoid.d_a < F.shortest_unconnected_length(n, D) for a in r.apps)
 
 
 @pytest.mark.parametrize("params", [{"speed_law": "energy"}, {"heading_mode": "angle_sum"}])
 def test_seed_options_also_converge(params):
-    r = H.run(5, 0, params, t_max_s=40.0, stop_e_d=0.02, stop_shape=0.02)
-    assert r.true_polygon
+    r = closed_loop(5, 0, params, t_max_s=40.0, stop_e_d=0.02, stop_shape=0.02)
+    assert true_polygon(r), final(r)
 
 
 # ----------------------------------------------------------------------------------------
@@ -681,22 +731,28 @@ def test_target_ramp_front_stop_goal_zero_and_seed_options():
         make(0, 2, target=1)
 
 
-# Measured with tests/rf_harness.py, 8 robots, random 4 m x 4 m starts (centroid ~ (2, 2)),
-# beacon at (10, 2), target on from t = 0, defaults, 60 s, seeds 0..19, with hostsim's motors:
-# octagon formed (E_D and shape error < 0.05) by 17.2 s at the latest; shape error from 2 s after
-# forming to the end at most 0.041 (median 0.000); centroid 4.71 m or more closer to the beacon
-# at 30 s; it stops with the nearest robot 0.60 m from the beacon (never closer), centroid
-# 1.67..1.91 m from it, final shape error 0.000; closest pair 0.395 m; no kicks.
-@pytest.mark.parametrize("seed,motors", [(0, True), (1, True), (2, True), (3, False)])
-def test_octagon_forms_and_translates_to_the_beacon(seed, motors):
-    goal = (10.0, 2.0)
-    r = H.run(8, seed, {"target": True}, t_max_s=50.0, stop_e_d=None, motors=motors, goals=[goal])
-    ok = np.flatnonzero((r.shape < 0.05) & (r.e_d < 0.05))
-    assert len(ok) and r.t_s[ok[0]] < 25.0                       # it forms first...
-    moving = r.shape[ok[0] + 20:]                                # ...and keeps its shape moving
+# Measured in process (the polygon scenario, no arena walls), 8 robots, the random 4 m x 4 m
+# starts (centroid ~ (0, 0)), beacon at (8, 0) sensed from 50 m, target on from t = 0, defaults:
+# (tests/rf_harness.py, seeds 0..19, had: formed by 17.2 s, shape error moving <= 0.041, centroid
+# >= 4.71 m closer at 30 s, stops with the nearest robot 0.60 m from the beacon, centroid
+# 1.67..1.91 m from it, closest pair 0.395 m). Figures on the product: see BEACON_MEASURED.
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_octagon_forms_and_translates_to_the_beacon(seed):
+    goal = np.array([8.0, 0.0])
+    r = closed_loop(8, seed, {"target": True}, t_max_s=50.0, stop_e_d=None,
+                    cli={"world.arena": "none", "world.goals": [{"position": list(goal)}],
+                         "sensors.goal.range_m": 50.0})
+    shape, e_d = r.shape_error(), r.e_d()
+    cent = r.poses[:, :, :2].mean(axis=1)
+    goal_dist = np.linalg.norm(cent - goal, axis=1)
+    nearest = np.linalg.norm(r.poses[:, :, :2] - goal, axis=2).min(axis=1)
+    ok = np.flatnonzero((shape < 0.05) & (e_d < 0.05))
+    assert len(ok) and r.t[ok[0]] < 25.0                         # it forms first...
+    moving = shape[ok[0] + 20:]                                  # ...and keeps its shape moving
     assert moving.max() < 0.08, moving.max()
-    k30 = int(round(30.0 / H.DT_S)) - 1
-    assert r.goal_dist[0] - r.goal_dist[k30] > 4.0               # translated toward the beacon
-    assert r.goal_nearest_m.min() > 0.5                          # nobody runs over the beacon
-    assert 1.3 < r.goal_dist[-1] < 2.3 and r.goal_nearest_m[-1] < 0.8   # settled in front of it
-    assert r.true_polygon and r.min_pair_overall_m > 2 * GEO.body_radius_m
+    k30 = int(np.searchsorted(r.t, 30.0))
+    assert goal_dist[0] - goal_dist[k30] > 4.0                   # translated toward the beacon
+    assert nearest.min() > 0.5                                   # nobody runs over the beacon
+    assert 1.3 < goal_dist[-1] < 2.3 and nearest[-1] < 0.8       # settled in front of it
+    assert true_polygon(r) and r.min_pair_m().min() > 2 * GEO.body_radius_m
+    assert r.metrics()[0]["collisions"] == 0

@@ -1,8 +1,10 @@
 """Run a scenario's lockstep in one process: the real simulator, the real firmware runtimes and
 apps, the real host clock loop, joined by a transport that calls each robot directly instead of
 crossing zenoh. Not a product path (robots are processes there); it is the reference the
-multi-process run is checked against (same seed, same trajectory hash) and the profiler's view
-of where a tick's time goes, host side and robot side, without the transport.
+multi-process run is checked against (same seed, same trajectory hash), the profiler's view
+of where a tick's time goes, host side and robot side, without the transport, and the tests'
+closed-loop runner (``run_swarm``: the product's physics and sensing, per-tick observers, an
+early stop, the run's metrics.json and series).
 """
 from __future__ import annotations
 
@@ -10,7 +12,10 @@ import collections
 import json
 import random
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Mapping, Sequence
+
+import numpy as np
 
 from bus.frames import pack, unpack
 from firmware_py.__main__ import robot_seed
@@ -19,8 +24,10 @@ from firmware_py.runtime import Runtime
 from hostsim.host import Host, HostResult
 from hostsim.transport import HostTransport
 
+from . import metrics as mt
+from . import results
 from .launcher import build_simulator, telemetry_names
-from .scenario import Scenario, geometry_of
+from .scenario import Scenario, geometry_of, load_scenario
 
 
 class _NoLink:
@@ -72,13 +79,117 @@ class DirectTransport(HostTransport):
         return out
 
 
-def run_inprocess(sc: Scenario) -> tuple[HostResult, object, DirectTransport]:
-    """Lockstep ``sc`` in this process; returns the host's result, the simulator and the transport."""
+def run_inprocess(sc: Scenario, on_tick: Callable | None = None) -> tuple[HostResult, object, DirectTransport]:
+    """Lockstep ``sc`` in this process; returns the host's result, the simulator and the transport.
+    ``on_tick(tick, sim, apps)`` is called each tick once every robot has computed, before the
+    physics moves them (sim.poses, sim.t_s: the snapshot the robots sensed); raising
+    ``StopRun`` from it ends the run there (the result then holds the ticks up to this one)."""
     if sc.run.clock != "lockstep":
         raise ValueError("the in-process runner is lockstep only")
     sim = build_simulator(sc)
     sim.set_telemetry(len(telemetry_names(sc)))
     transport = DirectTransport([make_runtime(sc, i) for i in range(sc.run.robots)])
+    apps = [rt.app for rt in transport.runtimes]
+    hook = None if on_tick is None else (lambda tick, s: on_tick(tick, s, apps))
     host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
-                clock="lockstep", deadline_s=sc.run.deadline_s, join_timeout_s=1.0)
-    return host.run(), sim, transport
+                clock="lockstep", deadline_s=sc.run.deadline_s, join_timeout_s=1.0, on_tick=hook)
+    try:
+        result = host.run()
+    except StopRun:
+        result = host.partial_result()
+    return result, sim, transport
+
+
+class StopRun(Exception):
+    """Raised by an ``on_tick`` observer to end an in-process run at that tick."""
+
+
+@dataclass
+class SwarmRun:
+    """One in-process lockstep run: the scenario, the host's result, the simulator (its counters,
+    collisions, world) and the robots' apps as they ended."""
+    sc: Scenario
+    result: HostResult
+    sim: object
+    apps: list
+    stopped: bool                                  # ended early by ``stop``
+    _metrics: tuple | None = field(default=None, repr=False)
+
+    @property
+    def t(self) -> np.ndarray:                     # (T,) s
+        return self.result.t
+
+    @property
+    def poses(self) -> np.ndarray:                 # (T, N, 3)
+        return self.result.poses
+
+    def metrics(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """metrics.json's content and the series behind it, as the launcher computes them."""
+        if self._metrics is None:
+            self._metrics = results.compute_metrics(self.sc, self.sim, self.result, [], telemetry_names(self.sc))
+        return self._metrics
+
+    def e_d(self) -> np.ndarray:
+        """(T,) E_D against the scenario's formation (tools.metrics.formation_error_series)."""
+        edges, desired, _shape, _edge = results.formation_of(self.sc)
+        return mt.formation_error_series(results.measured_points(self.sc, self.poses), edges, desired)
+
+    def shape_error(self) -> np.ndarray:
+        """(T,) shape error against the scenario's formation (tools.metrics.shape_error)."""
+        _edges, _desired, shape, edge_m = results.formation_of(self.sc)
+        pts = results.measured_points(self.sc, self.poses)
+        return np.array([mt.shape_error(p, shape, edge_m) for p in pts])
+
+    def min_pair_m(self) -> np.ndarray:
+        """(T,) the smallest centre distance between two robots at each sample."""
+        xy = self.poses[..., :2]
+        d = np.linalg.norm(xy[:, :, None, :] - xy[:, None, :, :], axis=-1)
+        d[:, np.arange(self.sc.run.robots), np.arange(self.sc.run.robots)] = np.inf
+        return d.min(axis=(1, 2))
+
+
+def run_swarm(scenario: str | Scenario, cli: Mapping[str, object] | None = None, overrides: Sequence[str] = (), *,
+              observe: Callable | None = None, stop: Callable | None = None) -> SwarmRun:
+    """Load ``scenario`` (a built-in name or file, with ``--set``-style ``overrides`` and ``cli``
+    dotted keys, as ``shoal run`` would) and run it in this process. ``observe(tick, sim, apps)``
+    sees every tick (see run_inprocess); ``stop(tick, sim, apps) -> bool`` ends the run when true."""
+    sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario, overrides, cli)
+    stopped = [False]
+
+    def on_tick(tick, sim, apps):
+        if observe is not None:
+            observe(tick, sim, apps)
+        if stop is not None and stop(tick, sim, apps):
+            stopped[0] = True
+            raise StopRun
+    result, sim, transport = run_inprocess(sc, on_tick if (observe or stop) else None)
+    return SwarmRun(sc, result, sim, [rt.app for rt in transport.runtimes], stopped[0])
+
+
+class Settled:
+    """A ``stop`` condition: ``value(sim) < threshold`` for ``hold_s`` of sim time in a row
+    (e.g. E_D and shape error both below 0.01 for 2 s: converged)."""
+
+    def __init__(self, value: Callable[[object], float], threshold: float, hold_s: float, control_hz: float) -> None:
+        self.value, self.threshold = value, threshold
+        self.hold = max(1, int(round(hold_s * control_hz)))
+        self.below = 0
+
+    def __call__(self, tick, sim, apps) -> bool:
+        self.below = self.below + 1 if self.value(sim) < self.threshold else 0
+        return self.below >= self.hold
+
+
+class Still:
+    """A ``stop`` condition: no robot moved more than ``tol_m`` in the last ``window_s``."""
+
+    def __init__(self, window_s: float, control_hz: float, tol_m: float = 0.01) -> None:
+        self.window = max(1, int(round(window_s * control_hz)))
+        self.tol_m = tol_m
+        self.history: collections.deque = collections.deque(maxlen=self.window + 1)
+
+    def __call__(self, tick, sim, apps) -> bool:
+        self.history.append(sim.poses[:, :2].copy())
+        if len(self.history) <= self.window:
+            return False
+        return float(np.linalg.norm(self.history[-1] - self.history[0], axis=1).max()) < self.tol_m
