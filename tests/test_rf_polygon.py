@@ -735,7 +735,7 @@ def test_target_ramp_front_stop_goal_zero_and_seed_options():
 # starts (centroid ~ (0, 0)), beacon at (8, 0) sensed from 50 m, target on from t = 0, defaults:
 # (tests/rf_harness.py, seeds 0..19, had: formed by 17.2 s, shape error moving <= 0.041, centroid
 # >= 4.71 m closer at 30 s, stops with the nearest robot 0.60 m from the beacon, centroid
-# 1.67..1.91 m from it, closest pair 0.395 m). Figures on the product: see BEACON_MEASURED.
+# 1.67..1.91 m from it, closest pair 0.395 m). The same bounds hold on the product for seeds 0..3.
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_octagon_forms_and_translates_to_the_beacon(seed):
     goal = np.array([8.0, 0.0])
