@@ -74,12 +74,12 @@ def test_reboot_and_hang_on_can_too(run, tmp_path):
 def test_a_hang_in_real_time_the_robot_is_back_in_the_formation_by_the_end(run, tmp_path):
     """Stopped for 3 s of wall time: its 1 s lease runs out, the host drops it; resumed, its
     zenoh session reconnects by itself, the host admits it again, it rejoins the octagon."""
-    o = run("polygon", 'faults.events=[{kind="hang", at_s=5.0, until_s=8.0, robots=[3]}]',
-            clock="realtime", duration_s=25.0, out=tmp_path / "rt")
+    o = run("polygon", 'faults.events=[{kind="hang", at_s=4.0, until_s=7.0, robots=[3]}]',
+            clock="realtime", duration_s=35.0, out=tmp_path / "rt")
     m = o.metrics
     assert [(d["robot"], d["cause"]) for d in m["robots_died"]] == [(3, "hang")]
     back = [r for r in m["robots_rejoined"] if r["robot"] == 3]
-    assert back and 8.0 <= back[0]["t_s"] < 12.0
+    assert back and 7.0 <= back[0]["t_s"] < 11.0
     assert m["shape_error_final"] < 0.05
     assert m["realtime"]["robot_overruns_injected"] >= 20      # the ticks it slept through, set apart
     assert m["robots_failed"] == []
