@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -48,7 +49,7 @@ class HostResult:
     downtime_s: np.ndarray | None = None     # (N,) sim time each robot spent down after joining
     events: list[dict] = field(default_factory=list)        # deaths, rejoins and process faults
     overruns_injected: np.ndarray | None = None   # (N,) overruns a scheduled hang caused (real time)
-    rtt_s: list[list[float]] | None = None   # per robot: sensor bundle out -> its answer in, wall s
+    rtt_s: list | None = None   # per robot, array('d'): sensor bundle out -> its answer in, wall s
 
 
 class Host:
@@ -100,7 +101,7 @@ class Host:
         self.overruns_injected = np.zeros(self.n, dtype=np.int64)
         self._tick_wall = [0.0] * RTT_RING      # when each recent tick's bundles went out
         self._tick_no = [-1] * RTT_RING
-        self.rtt_s: list[list[float]] = [[] for _ in range(self.n)]
+        self.rtt_s = [array("d") for _ in range(self.n)]   # 8 bytes a sample (a 30 min, 50-robot run: 7 MB)
         self._restarts = [0] * self.n
         self._down_since: dict[int, float] = {}
         self.downtime_s = np.zeros(self.n)
@@ -405,7 +406,7 @@ class Host:
                               len(self._times), self.n, self.sim.telemetry.shape[1])},
                           deaths=list(self.deaths), rejoined=list(self.rejoined), downtime_s=downtime,
                           events=list(self.events), overruns_injected=self._injected_now(),
-                          rtt_s=[list(x) for x in self.rtt_s])
+                          rtt_s=[array("d", x) for x in self.rtt_s])
 
     def _injected_now(self) -> np.ndarray:
         out = self.overruns_injected.copy()
