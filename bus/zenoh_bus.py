@@ -40,7 +40,10 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
         return f"tcp/{host}:{s.getsockname()[1]}"
 
 
-def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS) -> zenoh.Config:
+def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, auth=None) -> zenoh.Config:
+    """The session's config. ``auth``: the run's ``zenoh_auth.RunAuth`` on the router (user
+    dictionary and access control), a robot's ``zenoh_auth.Credentials`` on a client, or None
+    (an open bus: tests of the bus itself)."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"zenoh mode must be router, client or peer, got {mode!r}")
     conf = zenoh.Config()
@@ -56,6 +59,8 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS) -> z
     conf.insert_json5(where, json.dumps([endpoint]))
     if mode != "router":
         conf.insert_json5("listen/endpoints", "[]")   # a client listens on nothing
+    if auth is not None:
+        auth.apply(conf)
     return conf
 
 
@@ -183,14 +188,24 @@ class ChannelSubscription(Subscription):
 
 
 class ZenohBus(Bus):
-    """``ZenohBus(run_id, mode="client", endpoint="tcp/127.0.0.1:7447")``."""
+    """``ZenohBus(run_id, mode="client", endpoint="tcp/127.0.0.1:7447", auth=None)``; ``auth`` as
+    ``make_config`` takes it. A client the router refuses (no or wrong credentials, or no
+    router) raises ``ConnectionError``."""
 
     def __init__(self, run_id: str, mode: str = "client", endpoint: str = "tcp/127.0.0.1:7447",
-                 lease_ms: int = DEFAULT_LEASE_MS) -> None:
+                 lease_ms: int = DEFAULT_LEASE_MS, auth=None) -> None:
         super().__init__(run_id)
         self.mode = mode
         self.endpoint = endpoint
-        self.session = zenoh.open(make_config(mode, endpoint, lease_ms))
+        try:
+            self.session = zenoh.open(make_config(mode, endpoint, lease_ms, auth))
+        except zenoh.ZError as exc:
+            if mode != "client":
+                raise
+            who = f"as {auth.user}" if getattr(auth, "user", None) else "without credentials"
+            raise ConnectionError(f"cannot join the zenoh router at {endpoint} {who}: no router there, or it "
+                                  f"refused these credentials (a run's router admits only its robots, each with "
+                                  f"the file the launcher gives it: --credentials FILE) [{exc}]") from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.alarm = _Alarm()
 

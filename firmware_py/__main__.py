@@ -14,6 +14,8 @@ import signal
 import sys
 import threading
 
+from bus.zenoh_auth import Credentials, CredentialsError
+
 from .app import Geometry, get_app
 from .runtime import Runtime
 
@@ -62,6 +64,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--run-id", required=True, help="the run's id: keys live under shoal/<run-id>/")
     p.add_argument("--bus", default="zenoh", choices=["zenoh", "can"])
     p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="zenoh: the router endpoint")
+    p.add_argument("--credentials", metavar="FILE",
+                   help="zenoh: this robot's credentials file (written by the launcher for each run, mode 0600; "
+                        "the password never goes on a command line)")
     p.add_argument("--channel", help="can: the robot's CAN channel (default robot<ID>)")
     p.add_argument("--can-interface", default="shoal",
                    help="can: python-can interface (shoal: shoal's hub, binary; socketcand: the hub or a real "
@@ -87,7 +92,9 @@ def open_link(args: argparse.Namespace):
     if args.bus == "zenoh":
         from bus import open_bus
         from bus.robot_link import BundleLink
-        return BundleLink(open_bus("zenoh", args.run_id, mode="client", endpoint=args.connect), args.robot_id)
+        auth = Credentials.load(args.credentials) if args.credentials else None
+        return BundleLink(open_bus("zenoh", args.run_id, mode="client", endpoint=args.connect, auth=auth),
+                          args.robot_id)
     import logging
 
     import can
@@ -114,7 +121,11 @@ def main(argv: list[str] | None = None) -> int:
     # (a robot whose host died would ignore SIGTERM forever). Blocked before the bus starts its
     # threads, so they inherit the mask and the kernel hands the signal to sigwait.
     signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
-    link = open_link(args)
+    try:
+        link = open_link(args)
+    except (ConnectionError, CredentialsError) as exc:     # refused by the router, or unreadable credentials
+        print(f"robot {args.robot_id}: {exc}", file=sys.stderr, flush=True)
+        return 1
     rt = Runtime(args.robot_id, link, app, geometry, clock=args.clock, rate_hz=args.rate,
                  proximity_beams=args.proximity_beams, proximity_max_m=args.proximity_range,
                  log=lambda s: print(s, file=sys.stderr, flush=True))

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import topics
+from bus import zenoh_auth
 from bus.zenoh_bus import ZenohBus, free_tcp_endpoint
 from hostsim.host import Host, HostResult
 from hostsim.transport import BundleTransport, CanTransport, channel_name
@@ -55,6 +56,7 @@ class RobotProcess:
     proc: ForkedProcess          # subprocess.Popen's interface
     log_path: Path
     returncode: int | None = None
+    credentials: Path | None = None     # its zenoh credentials file (None on CAN or an open bus)
 
     def tail(self, lines: int = TAIL_LINES) -> str:
         try:
@@ -116,9 +118,11 @@ def build_simulator(sc: Scenario) -> Simulator:
                      anonymous_rab=rab.anonymous, goals=list(sc.world.goals), goal_range_m=sc.sensors.goal.range_m)
 
 
-def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *, managed: bool = True) -> list[str]:
+def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *, managed: bool = True,
+                     credentials: Path | None = None) -> list[str]:
     """The firmware's command line. ``endpoint``: the zenoh router (``tcp/127.0.0.1:P``) or, on
-    CAN, the socketcand hub (``127.0.0.1:P``)."""
+    CAN, the socketcand hub (``127.0.0.1:P``); ``credentials``: the robot's zenoh credentials
+    file (its path goes on the command line, never the password)."""
     spec = sc.robot
     geometry = asdict(geometry_of(spec))
     params = dict(sc.app.params)          # the app's DEFAULTS with the scenario's values
@@ -127,7 +131,7 @@ def firmware_command(sc: Scenario, robot_id: int, run_id: str, endpoint: str, *,
         where = ["--channel", channel_name(robot_id), "--can-interface", sc.can.interface,
                  "--can-host", host, "--can-port", port]
     else:
-        where = ["--connect", endpoint]
+        where = ["--connect", endpoint] + (["--credentials", str(credentials)] if credentials else [])
     cmd = [sys.executable, "-m", "firmware_py", "--robot-id", str(robot_id), "--run-id", run_id,
            "--bus", sc.run.bus, *where, "--clock", sc.run.clock,
            "--rate", repr(sc.run.control_hz), "--app", sc.app.name, "--params", json.dumps(params),
@@ -167,9 +171,10 @@ ROBOT_NICE = 19     # real time: robots run at the lowest normal priority, below
 
 
 def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path, spawner: Spawner,
-                 external: frozenset[int] = frozenset()) -> list[RobotProcess]:
+                 external: frozenset[int] = frozenset(), auth: zenoh_auth.RunAuth | None = None) -> list[RobotProcess]:
     """Fork every robot not in ``external`` from the spawner, each running what
-    ``firmware_command`` would run, its output in ``log_dir/robot_K.log``."""
+    ``firmware_command`` would run (with its credentials file from ``auth``), its output in
+    ``log_dir/robot_K.log``."""
     log_dir.mkdir(parents=True, exist_ok=True)
     nice = ROBOT_NICE if sc.run.clock == "realtime" else 0
     robots = []
@@ -177,8 +182,9 @@ def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path, spawne
         if i in external:
             continue
         path = log_dir / f"robot_{i}.log"
-        argv = firmware_command(sc, i, run_id, endpoint, managed=False)[3:]    # after "python -m firmware_py"
-        robots.append(RobotProcess(i, spawner.spawn(i, argv, path, nice), path))
+        cred = auth.path(i) if auth is not None else None
+        argv = firmware_command(sc, i, run_id, endpoint, managed=False, credentials=cred)[3:]   # after "python -m firmware_py"
+        robots.append(RobotProcess(i, spawner.spawn(i, argv, path, nice), path, credentials=cred))
     return robots
 
 
@@ -218,16 +224,23 @@ EXTERNAL_JOIN_TIMEOUT_S = 24 * 3600.0   # a user starting a firmware by hand: wa
 
 @contextlib.contextmanager
 def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, extra: dict):
-    """The host's transport for the run, and the endpoint robots connect to: a zenoh router on
-    loopback (hosting the liveliness token robots watch), or the virtual CAN hub (one channel per
-    robot, captured to ``out_dir/can/robotK.log`` with ``record_can``)."""
+    """The host's transport for the run, the endpoint robots connect to and the run's zenoh
+    credentials: a zenoh router on loopback (hosting the liveliness token robots watch) that admits
+    only the run's robots, each to its own keys (``bus.zenoh_auth``; credentials removed at the
+    end; none with ``SHOAL_ZENOH_AUTH=off``), or the virtual CAN hub (one channel per robot,
+    captured to ``out_dir/can/robotK.log`` with ``record_can``; CAN has no authentication)."""
     if sc.run.bus == "zenoh":
         endpoint = free_tcp_endpoint()
-        with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
-            bus.declare_token(topics.HOST_ALIVE)
-            transport = BundleTransport(bus)
-            yield transport, endpoint
-            extra["bundle_bytes"] = {"out": transport.bytes_out, "in": transport.bytes_in}
+        auth = zenoh_auth.RunAuth(run_id, sc.run.robots) if zenoh_auth.enabled() else None
+        try:
+            with ZenohBus(run_id, mode="router", endpoint=endpoint, auth=auth) as bus:
+                bus.declare_token(topics.HOST_ALIVE)
+                transport = BundleTransport(bus)
+                yield transport, endpoint, auth
+                extra["bundle_bytes"] = {"out": transport.bytes_out, "in": transport.bytes_in}
+        finally:
+            if auth is not None:
+                auth.close()
         return
     from bus.can_hub import EMULATED, WALL, CanHub
     lockstep = sc.run.clock == "lockstep"          # lockstep: the bus model in emulated time
@@ -241,7 +254,7 @@ def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, e
             (out_dir / "can").mkdir(exist_ok=True)
             recordings = [hub.record(channel_name(r), out_dir / "can" / f"{channel_name(r)}.log")
                           for r in range(sc.run.robots)]
-        yield CanTransport(hub, lockstep=lockstep), f"{hub.host}:{hub.port}"
+        yield CanTransport(hub, lockstep=lockstep), f"{hub.host}:{hub.port}", None
     finally:
         for rec in recordings:
             rec.stop()
@@ -290,10 +303,12 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
     extra: dict = {}
     wall0 = time.monotonic()
     try:
-        with open_transport(sc, run_id, out_dir, record_can or capture_can, extra) as (transport, endpoint):
+        with open_transport(sc, run_id, out_dir, record_can or capture_can, extra) as (transport, endpoint, auth):
             extra["endpoint"] = {"run_id": run_id, **({"can_hub": endpoint} if sc.run.bus == "can"
-                                                      else {"zenoh_router": endpoint})}
-            log(f"{'CAN hub (socketcand)' if sc.run.bus == 'can' else 'zenoh router'} on {endpoint}, run id {run_id}")
+                                                      else {"zenoh_router": endpoint, "zenoh_auth": auth is not None})}
+            log(f"{'CAN hub (socketcand)' if sc.run.bus == 'can' else 'zenoh router'} on {endpoint}, run id {run_id}"
+                + (f"; it admits the run's robots only (a read-only observer: credentials {auth.observer_path})"
+                   if auth is not None else ""))
             join_timeout = EXTERNAL_JOIN_TIMEOUT_S if external else sc.run.join_timeout_s
             host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
                         clock=sc.run.clock, deadline_s=sc.run.deadline_s, join_timeout_s=join_timeout,
@@ -301,8 +316,12 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
                         on_tick=observe)
             host.listen()                           # before anything can connect and say hello
             for k in sorted(external):
+                cred = auth.path(k) if auth is not None else None
                 log(f"waiting for external robot {k}; start it with:\n  "
-                    + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False)))
+                    + " ".join(shlex.quote(a) for a in firmware_command(sc, k, run_id, endpoint, managed=False,
+                                                                        credentials=cred))
+                    + (f"\n  (robot {k}'s zenoh credentials: {cred}, readable by you only; removed at the end "
+                       f"of the run)" if cred else ""))
             def joined(_ids) -> None:
                 extra["join_s"] = time.monotonic() - t_spawn
                 if on_joined is not None:
@@ -310,7 +329,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
             try:
                 t_spawn = time.monotonic()
                 spawner = start_spawner(sc)
-                robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", spawner, external)
+                robots = spawn_robots(sc, run_id, endpoint, out_dir / "logs", spawner, external, auth)
                 result = host.run(on_joined=joined, since=t_spawn)
             except KeyboardInterrupt:
                 result = host.partial_result(interrupted=True)

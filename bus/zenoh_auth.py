@@ -1,0 +1,162 @@
+"""Who may be on a run's zenoh bus, and what each may say (docs/security.md).
+
+Each run gets fresh credentials: the launcher's router (``RunAuth``) holds a zenoh user/password
+dictionary with one user per robot (``robotK``) and a random password each, and an access-control
+list that lets robot K declare only its own liveliness token, publish only its own ``tx`` key and
+subscribe only to its own ``rx`` key and the host's token; nothing else is allowed
+(``default_permission: "deny"``). A client without valid credentials is refused at the
+handshake (zenoh's ``usrpwd`` extension: the password never crosses the wire, an HMAC of a
+nonce does). The host is the router's own session: ACL filters what crosses a transport (each
+client's ingress, and the router's egress to it), not the router's local session, so the host's
+``rx`` publications are checked only on their way out, to the robot they are addressed to.
+
+Credentials never go on a command line: each robot gets the path of its own file (mode 0600, in
+a private 0700 directory that the launcher removes at the end of the run), JSON
+``{"user": ..., "password": ...}``.
+
+Standard library only (the firmware imports it); ``apply`` takes a ``zenoh.Config``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+from . import topics
+
+DISABLE_ENV = "SHOAL_ZENOH_AUTH"     # "off": runs without credentials or ACL (to measure their cost)
+
+
+def enabled() -> bool:
+    """Whether runs secure their bus (every run does unless ``SHOAL_ZENOH_AUTH=off``)."""
+    return os.environ.get(DISABLE_ENV, "on").strip().lower() not in ("off", "0", "false", "no")
+
+
+OBSERVER_USER = "observer"           # read-only: may subscribe to the whole run, publish nothing
+
+
+def robot_user(robot_id: int) -> str:
+    return f"robot{robot_id}"
+
+
+class CredentialsError(ValueError):
+    """A credentials file that cannot be read."""
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """A client's zenoh user and password (``transport/auth/usrpwd/{user,password}``)."""
+    user: str
+    password: str
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Credentials":
+        """Read a credentials file written by ``RunAuth`` (JSON with ``user`` and ``password``)."""
+        try:
+            data = json.loads(Path(path).read_text())
+            return cls(str(data["user"]), str(data["password"]))
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise CredentialsError(f"cannot read zenoh credentials from {path}: {exc}") from None
+
+    def apply(self, conf) -> None:
+        conf.insert_json5("transport/auth/usrpwd/user", json.dumps(self.user))
+        conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
+
+    def __repr__(self) -> str:                 # never print a password by accident
+        return f"Credentials(user={self.user!r}, password=<hidden>)"
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+
+
+def robot_rules(prefix: str, robot_id: int) -> list[dict]:
+    """The ACL rules of robot ``robot_id`` (all ``allow``; anything else is denied). ``ingress``
+    is what the robot sends the router, ``egress`` what the router forwards to it. The robot's
+    publisher needs to hear of the host's ``robot/*/tx`` subscriber (zenoh sends a publication
+    only where a subscriber was declared), hence that declaration is let through to it."""
+    k = robot_id
+
+    def rule(flow: str, messages: list[str], keys: list[str]) -> dict:
+        return {"id": f"robot{k}-{flow}-{messages[0]}", "permission": "allow", "flows": [flow],
+                "messages": messages, "key_exprs": [prefix + key for key in keys]}
+    return [
+        rule("ingress", ["put"], [topics.robot_tx(k)]),
+        rule("ingress", ["declare_subscriber"], [topics.robot_rx(k)]),
+        rule("ingress", ["liveliness_token"], [topics.robot_alive(k)]),
+        rule("ingress", ["declare_liveliness_subscriber"], [topics.HOST_ALIVE]),
+        rule("egress", ["put"], [topics.robot_rx(k)]),
+        rule("egress", ["liveliness_token"], [topics.HOST_ALIVE]),
+        rule("egress", ["declare_subscriber"], [topics.ALL_ROBOT_TX]),
+    ]
+
+
+def observer_rules(prefix: str) -> list[dict]:
+    """A watcher (a zenoh subscriber attached by hand, e.g. to record the run): it may subscribe
+    to every key and token of the run and hear them, and may publish and declare nothing."""
+    return [{"id": "observer-ingress", "permission": "allow", "flows": ["ingress"],
+             "messages": ["declare_subscriber", "declare_liveliness_subscriber"], "key_exprs": [prefix + "**"]},
+            {"id": "observer-egress", "permission": "allow", "flows": ["egress"],
+             "messages": ["put", "liveliness_token"], "key_exprs": [prefix + "**"]}]
+
+
+def access_control(run_id: str, n_robots: int) -> dict:
+    """The router's ``access_control`` section for robots ``0..n_robots-1`` of run ``run_id``
+    and its read-only observer."""
+    prefix = f"shoal/{run_id}/"
+    rules, subjects, policies = [], [], []
+    for user, mine in [(robot_user(k), robot_rules(prefix, k)) for k in range(n_robots)] + \
+            [(OBSERVER_USER, observer_rules(prefix))]:
+        rules += mine
+        subjects.append({"id": user, "usernames": [user]})
+        policies.append({"id": user, "rules": [r["id"] for r in mine], "subjects": [user]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+class RunAuth:
+    """One run's credentials: ``RunAuth(run_id, n_robots)`` writes a private directory with the
+    router's user/password dictionary, one credentials file per robot (``path(k)``) and the
+    observer's (``observer_path``); ``apply(conf)`` configures the router; ``close()`` removes
+    the directory."""
+
+    def __init__(self, run_id: str, n_robots: int, parent: str | os.PathLike | None = None) -> None:
+        self.run_id, self.n_robots = run_id, n_robots
+        self.directory = Path(tempfile.mkdtemp(prefix=f"shoal-{run_id}-", dir=parent))   # mode 0700
+        self.observer_path = self.directory / "observer.json"
+        files = {robot_user(k): self.path(k) for k in range(n_robots)} | {OBSERVER_USER: self.observer_path}
+        passwords = {user: secrets.token_urlsafe(24) for user in files}                # no ':' in them
+        self.dictionary = self.directory / "users.txt"
+        _write_private(self.dictionary, "".join(f"{user}:{pw}\n" for user, pw in passwords.items()))
+        for user, path in files.items():
+            _write_private(path, json.dumps({"user": user, "password": passwords[user]}) + "\n")
+
+    def path(self, robot_id: int) -> Path:
+        """Robot ``robot_id``'s credentials file."""
+        return self.directory / f"robot_{robot_id}.json"
+
+    def credentials(self, robot_id: int) -> Credentials:
+        return Credentials.load(self.path(robot_id))
+
+    def apply(self, conf) -> None:
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(self.dictionary)))
+        conf.insert_json5("access_control", json.dumps(access_control(self.run_id, self.n_robots)))
+
+    def close(self) -> None:
+        shutil.rmtree(self.directory, ignore_errors=True)
+
+    def __enter__(self) -> "RunAuth":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+__all__ = ["Credentials", "CredentialsError", "DISABLE_ENV", "OBSERVER_USER", "RunAuth", "access_control", "enabled",
+           "observer_rules", "robot_rules", "robot_user"]
