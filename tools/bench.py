@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bus import topics
+from bus import topics, zenoh_auth
 from bus.robot_link import END_OF_RUN_BUNDLE
 from bus.zenoh_bus import ZenohBus, free_tcp_endpoint
 from hostsim.transport import BundleTransport
@@ -63,16 +63,19 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
     """Robot-ticks/s of a lockstep over ``n`` echo robots: the host's own transport
     (``BundleTransport`` on the launcher's router session) publishes each a bundle of
     ``rx_bytes`` (default: the size an n-robot tick has when all see each other) and waits for
-    all answers; nothing is simulated or computed."""
+    all answers; nothing is simulated or computed. The router admits the echo robots with
+    credentials and access control exactly as a run's does (unless ``SHOAL_ZENOH_AUTH=off``,
+    as for runs)."""
     run_id = "b" + secrets.token_hex(5)
     endpoint = free_tcp_endpoint()
     payload = _bundle_of(rx_bytes if rx_bytes is not None else 11 * (n - 1) + 60)
-    with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
+    with _run_auth(run_id, n) as auth, ZenohBus(run_id, mode="router", endpoint=endpoint, auth=auth) as bus:
         joined = set()
         transport = BundleTransport(bus)
         transport.start(n, lambda rid, alive: alive and joined.add(rid))
         procs = [subprocess.Popen([sys.executable, "-m", "tools.bench_echo", "--robot-id", str(i),
-                                   "--run-id", run_id, "--connect", endpoint]) for i in range(n)]
+                                   "--run-id", run_id, "--connect", endpoint, *_credentials_args(auth, i)])
+                 for i in range(n)]
         try:
             if not _wait(lambda: len(joined) == n, 120):
                 raise RuntimeError(f"only {len(joined)} of {n} echo robots joined")
@@ -94,6 +97,16 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
                     p.wait(5)
                 except subprocess.TimeoutExpired:
                     p.kill()
+
+
+def _run_auth(run_id: str, n: int):
+    """The run's credentials as the launcher makes them (a context manager; None when runs are open)."""
+    import contextlib
+    return zenoh_auth.RunAuth(run_id, n) if zenoh_auth.enabled() else contextlib.nullcontext()
+
+
+def _credentials_args(auth, robot_id: int) -> list[str]:
+    return ["--credentials", str(auth.path(robot_id))] if auth is not None else []
 
 
 def run_builtin(name: str, *sets: str, on_joined=None, **cli) -> dict:
@@ -216,15 +229,18 @@ def robot_process_figures(samples: int = 5, forked: bool = False) -> tuple[float
     for k in range(samples):
         run_id = "b" + secrets.token_hex(5)
         endpoint = free_tcp_endpoint()
-        with ZenohBus(run_id, mode="router", endpoint=endpoint) as bus:
+        with _run_auth(run_id, 1) as auth, ZenohBus(run_id, mode="router", endpoint=endpoint, auth=auth) as bus:
             bus.declare_token(topics.HOST_ALIVE)
+            cred = auth.path(0) if auth is not None else None
             joined = []
             bus.watch_tokens(topics.ALL_ROBOTS_ALIVE, lambda t, alive: alive and joined.append(time.perf_counter()))
             t0 = time.perf_counter()
             if spawner is not None:
-                p = spawner.spawn(k, firmware_command(sc, 0, run_id, endpoint, managed=False)[3:], Path(os.devnull))
+                p = spawner.spawn(k, firmware_command(sc, 0, run_id, endpoint, managed=False, credentials=cred)[3:],
+                                  Path(os.devnull))
             else:
-                p = subprocess.Popen(firmware_command(sc, 0, run_id, endpoint), stdout=subprocess.DEVNULL)
+                p = subprocess.Popen(firmware_command(sc, 0, run_id, endpoint, credentials=cred),
+                                     stdout=subprocess.DEVNULL)
             try:
                 if not _wait(lambda: joined, 60):
                     raise RuntimeError("robot did not join")

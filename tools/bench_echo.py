@@ -1,8 +1,9 @@
 """The bare floor of the transport: a robot process that does nothing but answer each tick.
 
-``python -m tools.bench_echo --robot-id K --run-id R --connect EP`` opens a client session with
-the firmware's own bus code and configuration (``bus.open_bus("zenoh")``, the robot's rx
-subscription and tx publisher as ``bus.robot_link.BundleLink`` declares them) and answers every
+``python -m tools.bench_echo --robot-id K --run-id R --connect EP [--credentials FILE]`` opens a
+client session with the firmware's own bus code and configuration (``bus.open_bus("zenoh")``,
+with the robot's credentials as a run's robot has them, the robot's rx subscription and tx
+publisher as ``bus.robot_link.BundleLink`` declares them) and answers every
 bundle with a fixed tx bundle of a real robot's size, without decoding it. ``shoal bench``
 measures the lockstep loop over these to get the floor the real lockstep is compared with.
 """
@@ -16,6 +17,7 @@ from bus import FIFO, open_bus, topics
 from bus import messages as m
 from bus.frames import pack
 from bus.robot_link import END_OF_RUN_BUNDLE
+from bus.zenoh_auth import Credentials
 
 TX = pack([m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
            m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(0, 0, 0))])
@@ -26,9 +28,11 @@ def main() -> int:
     p.add_argument("--robot-id", type=int, required=True)
     p.add_argument("--run-id", required=True)
     p.add_argument("--connect", required=True)
+    p.add_argument("--credentials", metavar="FILE", help="the robot's zenoh credentials file")
     a = p.parse_args()
     stop = []
-    with open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect) as bus:
+    auth = Credentials.load(a.credentials) if a.credentials else None
+    with open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect, auth=auth) as bus:
         rx = bus.subscribe(topics.robot_rx(a.robot_id), FIFO, depth=64)
         signal.signal(signal.SIGTERM, lambda *_: (stop.append(1), rx.wake()))
         bus.declare_token(topics.robot_alive(a.robot_id))
