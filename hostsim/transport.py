@@ -1,7 +1,8 @@
 """The host's side of every robot's internal bus: the seam between the clock and the transport.
 
   * ``BundleTransport`` - on a pub/sub ``Bus`` (the launcher's zenoh router session): one bundle
-    a tick each way per robot, liveliness tokens for join and death, ``host/ctl`` for the end.
+    a tick each way per robot, liveliness tokens for join and death, the end-of-run bundle on
+    each robot's rx for the end.
   * ``CanTransport``    - on the CAN hub: one channel per robot, the simulator's devices attached
     as an in-process node on each. The host's frames enter arbitration like any node's; a robot's
     answer is the frames it sent up to its TICK_DONE (in real time, each frame as it arrives, as
