@@ -25,6 +25,19 @@ def intruder(endpoint, run_id, *args, **kw):
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
 
 
+def subscribed(bus, topic: str) -> bool:
+    """Wait until the router knows of a subscriber to ``topic`` (zenoh's matching status of a
+    publisher on the router's own session): a publication before that would reach no one."""
+    pub = bus.session.declare_publisher(bus.key(topic))
+    matched = threading.Event()
+    listener = pub.declare_matching_listener(lambda status: status.matching and matched.set())
+    try:
+        return pub.matching_status.matching or matched.wait(30.0)
+    finally:
+        listener.undeclare()
+        pub.undeclare()
+
+
 @pytest.fixture
 def router():
     """A run's router as the launcher opens it: credentials for 3 robots, its token declared."""
@@ -112,6 +125,7 @@ def test_a_robots_credentials_cannot_publish_another_robots_keys_nor_the_hosts(r
                 got.append(item)
             assert got == [("robot/1/tx", b"fence")]     # nothing on robot/2/tx or the host's keys
             assert robot_tokens == []                     # its alive/robot/2 was dropped
+            assert subscribed(bus, topics.robot_rx(2))      # robot 2 (the intruder may not subscribe)
             bus.publish(topics.robot_rx(2), b"host to 2")
             bus.publish(topics.robot_rx(1), b"fence")
             assert victim_rx.recv(30.0) == ("robot/2/rx", b"host to 2")   # first: no end-of-run before it
@@ -135,13 +149,16 @@ def test_a_robots_credentials_cannot_publish_another_robots_keys_nor_the_hosts(r
 def test_the_observer_may_watch_everything_and_publish_nothing(router):
     bus, auth, endpoint, _tok = router
     host_tx = bus.subscribe(topics.ALL_ROBOT_TX, depth=64)
+    joined = threading.Event()
+    bus.watch_tokens(topics.ALL_ROBOTS_ALIVE, lambda _t, alive: alive and joined.set())
     with ZenohBus(bus.run_id, mode="client", endpoint=endpoint, auth=Credentials.load(auth.observer_path)) as obs:
         seen = obs.subscribe("**", depth=64)
         obs.publish(topics.robot_rx(0), b"evil")
         obs.publish(topics.robot_tx(0), b"evil")
         with ZenohBus(bus.run_id, mode="client", endpoint=endpoint, auth=auth.credentials(0)) as robot:
             rx = robot.subscribe(topics.robot_rx(0), depth=64)
-            robot.declare_token(topics.robot_alive(0))
+            robot.declare_token(topics.robot_alive(0))     # after its subscription, on the same link
+            assert joined.wait(30.0)
             bus.publish(topics.robot_rx(0), b"rx")
             assert rx.recv(30.0) == ("robot/0/rx", b"rx")           # no "evil" before it
             robot.publish(topics.robot_tx(0), b"tx")
