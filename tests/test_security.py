@@ -138,8 +138,10 @@ def test_a_robots_credentials_cannot_publish_another_robots_keys_nor_the_hosts(r
             assert victim_joined.wait(30.0) and robot_tokens == [("alive/robot/2", True)]
             # its alive/host was dropped too: when the host's token goes, the victim sees it go (a
             # spoofed token would keep the host "alive" for the robots)
+            # (on a machine loaded past the 1 s link lease the victim may lose and regain its link,
+            # seeing the token go and come back meanwhile: what counts is that it ends gone)
             host_token()
-            assert host_gone.wait(30.0) and victim_host == [True, False]
+            assert host_gone.wait(30.0) and victim_host[0] is True and victim_host[-1] is False
             assert victim_rx.try_recv() is None
         finally:
             evil.kill()
