@@ -49,11 +49,13 @@ def free_tcp_endpoint(host: str = "127.0.0.1") -> str:
         return f"tcp/{host}:{s.getsockname()[1]}"
 
 
-def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, *,
+def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, auth=None, *,
                 listen: tuple[str, ...] = (), connect: tuple[str, ...] = ()) -> zenoh.Config:
-    """A router listens on ``endpoint`` (and ``listen``: given explicitly, e.g. a LAN address for
-    robots on other machines) and links to the routers in ``connect``; a client connects to
-    ``endpoint``."""
+    """The session's config. A router listens on ``endpoint`` (and ``listen``: given explicitly,
+    e.g. a LAN address for robots on other machines) and links to the routers in ``connect``; a
+    client connects to ``endpoint``. ``auth``: the run's ``zenoh_auth.RunAuth`` on the router
+    (user dictionary and access control), a robot's ``zenoh_auth.Credentials`` on a client, or
+    None (an open bus: tests of the bus itself)."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"zenoh mode must be router, client or peer, got {mode!r}")
     conf = zenoh.Config()
@@ -71,6 +73,8 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, *,
     else:
         conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
         conf.insert_json5("listen/endpoints", "[]")   # a client listens on nothing
+    if auth is not None:
+        auth.apply(conf)
     return conf
 
 
@@ -198,16 +202,27 @@ class ChannelSubscription(Subscription):
 
 
 class ZenohBus(Bus):
-    """``ZenohBus(run_id, mode="client", endpoint="tcp/127.0.0.1:7447")``."""
+    """``ZenohBus(run_id, mode="client", endpoint="tcp/127.0.0.1:7447", auth=None)``; ``auth`` as
+    ``make_config`` takes it. A client the router refuses (no or wrong credentials, or no
+    router) raises ``ConnectionError``."""
 
     def __init__(self, run_id: str, mode: str = "client", endpoint: str = "tcp/127.0.0.1:7447",
-                 lease_ms: int = DEFAULT_LEASE_MS, *, listen: tuple[str, ...] = (),
+                 lease_ms: int = DEFAULT_LEASE_MS, auth=None, *, listen: tuple[str, ...] = (),
                  connect: tuple[str, ...] = ()) -> None:
         super().__init__(run_id)
         self.mode = mode
         self.endpoint = endpoint
         self.lease_s = lease_ms / 1000.0
-        self.session = zenoh.open(make_config(mode, endpoint, lease_ms, listen=tuple(listen), connect=tuple(connect)))
+        try:
+            self.session = zenoh.open(make_config(mode, endpoint, lease_ms, auth, listen=tuple(listen),
+                                                  connect=tuple(connect)))
+        except zenoh.ZError as exc:
+            if mode != "client":
+                raise
+            who = f"as {auth.user}" if getattr(auth, "user", None) else "without credentials"
+            raise ConnectionError(f"cannot join the zenoh router at {endpoint} {who}: no router there, or it "
+                                  f"refused these credentials (a run's router admits only its robots, each with "
+                                  f"the file the launcher gives it: --credentials FILE) [{exc}]") from None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self.alarm = _Alarm()
 

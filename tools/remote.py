@@ -96,14 +96,15 @@ def _ids_text(ids) -> str:
     return ",".join(runs)
 
 
-def ask(connect: str, want: list[int] | None, timeout_s: float = 10.0) -> dict:
-    """Ask the run behind ``connect`` (its router) for robots to start."""
+def ask(connect: str, want: list[int] | None, timeout_s: float = 10.0, auth=None) -> dict:
+    """Ask the run behind ``connect`` (its router) for robots to start (``auth``: the robot
+    host's ``zenoh_auth.Credentials``)."""
     import socket
 
     import zenoh
 
     from bus.zenoh_bus import make_config
-    conf = make_config("client", connect)
+    conf = make_config("client", connect, auth=auth)
     end = time.monotonic() + timeout_s
     while True:
         try:
@@ -139,6 +140,8 @@ def robots_main(argv: list[str] | None = None) -> int:
 def add_robots_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect", required=True, metavar="tcp/HOST:PORT", help="the run's router (its --listen address)")
     p.add_argument("--robots", metavar="IDS", help="only these of the run's remote robots (e.g. 60-89)")
+    p.add_argument("--credentials", type=Path, metavar="FILE",
+                   help="the robot-host credentials the run printed (a copy of its robothost.json)")
     p.add_argument("--logs", type=Path, help="where the robots' logs go (default shoal-robots-RUNID/)")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the run to answer")
 
@@ -149,9 +152,11 @@ def cmd_robots(args: argparse.Namespace) -> int:
 
     from .launcher import ROBOT_NICE, precompile_firmware
     from .spawn import Spawner
+    from bus.zenoh_auth import Credentials
     try:
+        auth = Credentials.load(args.credentials) if args.credentials else None
         want = sorted(parse_ids(args.robots)) if args.robots else None
-        ans = ask(args.connect, want, args.timeout)
+        ans = ask(args.connect, want, args.timeout, auth)
     except (ValueError, ConnectionError) as exc:
         print(f"shoal robots: {exc}", file=sys.stderr)
         return 2
@@ -168,7 +173,7 @@ def cmd_robots(args: argparse.Namespace) -> int:
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
     with ZenohBus(ans["run_id"], mode="router", endpoint=local, connect=(args.connect,),
-                  lease_ms=lease_ms_for(ans["clock"])):
+                  lease_ms=lease_ms_for(ans["clock"]), auth=auth):
         precompile_firmware()
         spawner = Spawner(preload=())
         procs = {}
