@@ -45,16 +45,24 @@ def start_run(tmp_path, addr, port, *extra):
     return p, lines
 
 
-def robots_on(ns, addr, port, logs):
+def credentials_of(lines) -> list[str]:
+    """The robot-host credentials file the run printed (the namespace shares this filesystem)."""
+    for line in lines:
+        if "a copy of " in line:
+            return ["--credentials", line.split("a copy of ")[1].split(",")[0].strip()]
+    return []
+
+
+def robots_on(ns, addr, port, logs, lines=(), *extra):
     return subprocess.Popen(["ip", "netns", "exec", ns, *shoal("robots", "--connect", f"tcp/{addr}:{port}",
-                                                               "--logs", str(logs))],
+                                                               "--logs", str(logs), *credentials_of(lines), *extra)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
 def test_a_swarm_split_across_two_hosts_gives_the_one_host_trajectory(other_host, tmp_path, run):
     ns, addr = other_host
     p, lines = start_run(tmp_path, addr, 17600 + os.getpid() % 300)
-    r = robots_on(ns, addr, 17600 + os.getpid() % 300, tmp_path / "remote")
+    r = robots_on(ns, addr, 17600 + os.getpid() % 300, tmp_path / "remote", lines)
     out, _ = p.communicate(timeout=120)
     rout, _ = r.communicate(timeout=30)
     assert p.returncode == 0 and r.returncode == 0, (lines, rout)
@@ -70,13 +78,13 @@ def test_a_robot_host_that_dies_takes_its_robots_and_they_rejoin_when_it_returns
     ns, addr = other_host
     port = 17900 + os.getpid() % 300
     p, lines = start_run(tmp_path, addr, port, "--duration", "240")
-    r = robots_on(ns, addr, port, tmp_path / "remote1")
+    r = robots_on(ns, addr, port, tmp_path / "remote1", lines)
     try:
         assert wait_until(lambda: any("6 of 6 robots joined" in l for l in lines), 60), lines
         r.kill()                                            # the whole robot host: no goodbye
         r.wait()
         assert wait_until(lambda: sum("lost at" in l for l in lines) == 3, 30), lines
-        r2 = robots_on(ns, addr, port, tmp_path / "remote2")   # it comes back: its robots rejoin
+        r2 = robots_on(ns, addr, port, tmp_path / "remote2", lines)   # it comes back: its robots rejoin
         out, _ = p.communicate(timeout=180)
         r2.communicate(timeout=30)
     finally:
@@ -88,3 +96,16 @@ def test_a_robot_host_that_dies_takes_its_robots_and_they_rejoin_when_it_returns
     assert sorted(x["robot"] for x in m["robots_rejoined"]) == [3, 4, 5]
     assert m["completed"] and p.returncode == 1            # robots were lost: exit status 1
     assert m["shape_error_final"] < 0.05
+
+
+def test_a_robot_host_without_the_run_credentials_is_refused(other_host, tmp_path):
+    ns, addr = other_host
+    port = 18200 + os.getpid() % 300
+    p, lines = start_run(tmp_path, addr, port, "--duration", "5")
+    try:
+        r = robots_on(ns, addr, port, tmp_path / "remote", (), "--timeout", "5")    # no --credentials
+        out, _ = r.communicate(timeout=60)
+        assert r.returncode == 2 and "no zenoh router" in out, out           # refused at the handshake
+        assert not any("handed to" in l for l in lines)
+    finally:
+        p.kill()

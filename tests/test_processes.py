@@ -128,7 +128,7 @@ def test_a_robot_started_by_hand_after_a_crash_is_admitted_again(tmp_path):
         endpoint, run_id = first.split(" via ")[1].split(", run ")
         os.kill(r.proc.pid, signal.SIGKILL)
         assert wait_until(lambda: r.proc.poll() is not None, 10)
-        cmd = firmware_command(sc, 3, run_id.strip(), endpoint, managed=False)
+        cmd = firmware_command(sc, 3, run_id.strip(), endpoint, managed=False, credentials=r.credentials)
         started.append(subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
 
     try:

@@ -225,7 +225,7 @@ SPLIT_CASE = ("polygon", 8, 30.0)
 
 def _run_cli(*args: str, on_started=None, timeout_s: float = 600.0) -> dict:
     """``shoal run ARGS`` in a process of its own; its metrics.json. ``on_started(lines)`` is
-    called once it prints that it waits for remote robots."""
+    called with its output so far once it prints that it waits for remote robots."""
     import threading
     with tempfile.TemporaryDirectory() as tmp:
         p = subprocess.Popen([sys.executable, "-m", "tools.cli", "run", *args, "--quiet", "--no-record",
@@ -237,7 +237,7 @@ def _run_cli(*args: str, on_started=None, timeout_s: float = 600.0) -> dict:
             if on_started is not None:
                 if not _wait(lambda: any("shoal robots --connect" in l for l in lines), 60):
                     raise RuntimeError("the run never asked for remote robots:\n" + "".join(lines))
-                on_started()
+                on_started(lines)
             p.wait(timeout_s)
         finally:
             p.kill()
@@ -261,9 +261,11 @@ def split_section(say=print) -> dict:
             remote = f"{robots // 2}-{robots - 1}"
             holder: list = []
 
-            def start_remote() -> None:
+            def start_remote(lines) -> None:
+                cred = [l.split("a copy of ")[1].split(",")[0].strip() for l in lines if "a copy of " in l]
                 holder.append(subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "tools.cli", "robots",
-                                                "--connect", f"tcp/{here}:{port}", "--logs", tempfile.mkdtemp()],
+                                                "--connect", f"tcp/{here}:{port}", "--logs", tempfile.mkdtemp(),
+                                                *(["--credentials", cred[0]] if cred else [])],
                                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
             try:
                 two = _run_cli(name, *base, "--listen", f"tcp/{here}:{port}", "--remote", remote, on_started=start_remote)

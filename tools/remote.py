@@ -130,6 +130,29 @@ def ask(connect: str, want: list[int] | None, timeout_s: float = 10.0, auth=None
         session.close()
 
 
+class _LocalAuth:
+    """The robot host's router: it authenticates to the run's router with the robot-host
+    credentials, and admits its own robots with the same (a dictionary of that one user)."""
+
+    def __init__(self, creds) -> None:
+        import os
+        import tempfile
+        self.creds = creds
+        self.directory = Path(tempfile.mkdtemp(prefix="shoal-robots-"))     # 0700
+        self.dictionary = self.directory / "users.txt"
+        fd = os.open(self.dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write(f"{creds.user}:{creds.password}\n")
+
+    def apply(self, conf) -> None:
+        self.creds.apply(conf)
+        conf.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(self.dictionary)))
+
+    def close(self) -> None:
+        import shutil
+        shutil.rmtree(self.directory, ignore_errors=True)
+
+
 def robots_main(argv: list[str] | None = None) -> int:
     """``shoal robots``: start this machine's share of a run's robots."""
     p = argparse.ArgumentParser(prog="shoal robots", description="Run robots of a shoal run hosted on another machine.")
@@ -172,8 +195,9 @@ def cmd_robots(args: argparse.Namespace) -> int:
           f"router {local} linked to {args.connect}; logs in {logs}/", file=sys.stderr, flush=True)
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGTERM, signal.SIGINT)}
+    router_auth = _LocalAuth(auth) if auth is not None else None
     with ZenohBus(ans["run_id"], mode="router", endpoint=local, connect=(args.connect,),
-                  lease_ms=lease_ms_for(ans["clock"]), auth=auth):
+                  lease_ms=lease_ms_for(ans["clock"]), auth=router_auth):
         precompile_firmware()
         spawner = Spawner(preload=())
         procs = {}
@@ -181,6 +205,8 @@ def cmd_robots(args: argparse.Namespace) -> int:
             for k in ids:
                 argv = list(ans["argv"][str(k)])
                 argv[argv.index("--connect") + 1] = local
+                if auth is not None:                     # this machine's router asks them too
+                    argv += ["--credentials", str(args.credentials)]
                 procs[k] = spawner.spawn(k, argv, logs / f"robot_{k}.log", ROBOT_NICE if ans["clock"] == "realtime" else 0)
             while not stop.is_set() and any(p.poll() is None for p in procs.values()):
                 stop.wait(0.2)
@@ -195,6 +221,8 @@ def cmd_robots(args: argparse.Namespace) -> int:
             spawner.close()
             for s, h in previous.items():
                 signal.signal(s, h)
+            if router_auth is not None:
+                router_auth.close()
     codes = {k: p.poll() for k, p in procs.items()}
     bad = {k: c for k, c in codes.items() if c not in (0, None)}
     print(f"shoal robots: {len(codes)} robots ended" + (f"; with errors: {bad}" if bad else ""), file=sys.stderr)
