@@ -5,7 +5,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench install clean
+.PHONY: demo test test-slow bench install clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -19,7 +19,10 @@ demo: $(STAMP)
 	$(VENV)/bin/shoal demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2    # two workers: the suite is half waiting on robot processes, half CPU
+	$(PY) -m pytest -q -n 2 -m "not slow"   # two workers: the suite is half waiting on robot processes, half CPU
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -q -n 2 -m slow         # the long runs (real time, reboots, passages): CI runs them too
 
 bench: $(STAMP)
 	$(VENV)/bin/shoal bench

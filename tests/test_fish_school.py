@@ -394,6 +394,7 @@ def s4d_times(seed: int, t_max_s: float = 150.0) -> tuple[float | None, float | 
     return all_through(on), all_through(off), on.collisions + off.collisions
 
 
+@pytest.mark.slow
 def test_passage_with_and_without_partition():
     """With partition the whole school is through (measured 68.0-82.1 s in 7/8 seeds); without
     it the school jams on the wall around the goal line (0/8 seeds through within 200 s)."""
@@ -403,6 +404,7 @@ def test_passage_with_and_without_partition():
     assert collisions == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 3])
 def test_partition_is_faster_through_a_passage(seed):
     """The seed's S4-D: partition is faster through a passage the goal does not point at."""

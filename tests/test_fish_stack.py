@@ -4,6 +4,8 @@ scenarios; the figures behind the thresholds are in docs/fish-school.md ("Throug
 stack"). About 50 s wall on 2 cores."""
 from __future__ import annotations
 
+import pytest
+
 import numpy as np
 
 
@@ -32,6 +34,7 @@ def test_small_school_reaches_the_goal_in_a_lattice(run):
     assert m["collisions"] == 0
 
 
+@pytest.mark.slow
 def test_partition_gets_a_small_school_through_a_passage_the_goal_misses(run):
     """10 robots, the fish-passage wall (one 1 m gap 2 m off the goal line). Measured (seeds
     1-3): with partition the whole school is through at 54.6-57.7 s; without it no robot was
@@ -60,6 +63,7 @@ def test_school_divides_between_two_goals(run):
         assert d.min() < 0.5 and (d < 2.0).sum() >= 3
 
 
+@pytest.mark.slow
 def test_school_splits_through_three_passageways_and_rejoins(run):
     """fish-partition (15 robots, three 1 m passageways): more than one group while passing,
     one group again at the end, everybody through, no collision."""

@@ -117,6 +117,7 @@ def test_ctrl_c_keeps_results_and_reports_a_dead_robot(tmp_path):
     assert not any(pid_alive(k) for k in kids)
 
 
+@pytest.mark.slow
 def test_hung_robot_misses_deadlines_then_is_dropped(tmp_path):
     """SIGSTOP one robot in lockstep: the host counts its deadline misses, keeps the others
     running, and drops it when its zenoh lease (1 s) expires."""
@@ -313,6 +314,7 @@ def test_lft_leader_gives_way_to_a_person_crossing(run):
     assert v[(t[1:] > 2.5) & (t[1:] < 5.0)].min() < 0.3 < v[(t[1:] > 7.0)].min()   # slowed, then on
 
 
+@pytest.mark.slow
 def test_seed000_formations_travel_to_a_target_between_posts(run):
     """S0-C: both of seed 000's algorithms take the target from goal beacon 0 and carry the
     octagon down a corridor of posts slightly narrower than itself; AP, which knows the

@@ -74,6 +74,7 @@ def test_a_swarm_split_across_two_hosts_gives_the_one_host_trajectory(other_host
     assert all(x is not None for x in m["rtt_ms"]["by_robot_median"])   # remote ones measured too
 
 
+@pytest.mark.slow
 def test_a_robot_host_that_dies_takes_its_robots_and_they_rejoin_when_it_returns(other_host, tmp_path):
     ns, addr = other_host
     port = 17900 + os.getpid() % 300

@@ -221,6 +221,7 @@ def observer_run(params, obstacles=OBSTACLES, t_s=80.0, **kw):
     return sim, tr
 
 
+@pytest.mark.slow
 def test_observer_leader_static_vs_dynamic_gain():
     """Leader + 4 followers on a tree graph (only follower 1 pinned) around a 8 x 5 m loop
     at 0.3 m/s, two obstacles across two followers' paths."""

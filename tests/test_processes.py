@@ -23,6 +23,7 @@ def events(out) -> list[dict]:
     return [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_a_rebooted_robot_rejoins_and_the_octagon_reforms_the_same_twice(run, tmp_path):
     """The issue's acceptance: polygon (8 robots), robot 3 rebooted at 10 s for 5 s."""
     a = run("polygon", REBOOT_3, out=tmp_path / "a")
@@ -47,6 +48,7 @@ def test_a_rebooted_robot_rejoins_and_the_octagon_reforms_the_same_twice(run, tm
     assert log.count("robot 3: app rf-polygon") == 2 and "ticks=450 " in log     # 45 s from scratch
 
 
+@pytest.mark.slow
 def test_a_hung_robot_resumes_where_it_was_deterministically(run, tmp_path):
     a = run("polygon", HANG_3, out=tmp_path / "a")
     b = run("polygon", HANG_3, out=tmp_path / "b")
@@ -61,6 +63,7 @@ def test_a_hung_robot_resumes_where_it_was_deterministically(run, tmp_path):
     assert "ticks=570 " in log                                   # 600 ticks but the 30 it was stopped
 
 
+@pytest.mark.slow
 def test_reboot_and_hang_on_can_too(run, tmp_path):
     both = 'faults.events=[{kind="reboot", at_s=10.0, down_s=5.0, robots=[3]}, ' \
            '{kind="hang", at_s=20.0, until_s=23.0, robots=[5]}]'
@@ -71,6 +74,7 @@ def test_reboot_and_hang_on_can_too(run, tmp_path):
     assert [r["robot"] for r in can["robots_rejoined"]] == [3, 5]
 
 
+@pytest.mark.slow
 def test_a_hang_in_real_time_the_robot_is_back_in_the_formation_by_the_end(run, tmp_path):
     """Stopped for 3 s of wall time: its 1 s lease runs out, the host drops it; resumed, its
     zenoh session reconnects by itself, the host admits it again, it rejoins the octagon."""
@@ -172,6 +176,7 @@ def test_bad_restart_values_are_refused_at_load():
         load_scenario("polygon", ["run.restart=always"])
 
 
+@pytest.mark.slow
 def test_chaos_run_checks_hold_and_a_damaged_folder_is_caught(tmp_path):
     """``shoal chaos``: 120 s of polygon under seeded kills, hangs, reboots and partitions; the
     results folder is complete and consistent, nothing is left running, the exit status is 0.

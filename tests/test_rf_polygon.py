@@ -591,6 +591,7 @@ def converged_at(r: SwarmRun, thr: float = 0.05) -> float | None:
 FALSE_SEEDS = range(10)
 
 
+@pytest.mark.slow
 def test_false_formations_without_avoidance_and_none_with_it():
     without = [closed_loop(8, s, {"avoidance": False}, t_max_s=30.0, still_s=3.0) for s in FALSE_SEEDS]
     false = [r for r in without if final(r)[1] > 0.05]
