@@ -63,8 +63,12 @@ def test_a_swarm_split_across_two_hosts_gives_the_one_host_trajectory(other_host
     ns, addr = other_host
     p, lines = start_run(tmp_path, addr, 17600 + os.getpid() % 300)
     r = robots_on(ns, addr, 17600 + os.getpid() % 300, tmp_path / "remote", lines)
-    out, _ = p.communicate(timeout=120)
-    rout, _ = r.communicate(timeout=30)
+    try:
+        out, _ = p.communicate(timeout=120)
+        rout, _ = r.communicate(timeout=30)
+    finally:                                  # a run that waits for robots that never come: gone
+        p.kill()
+        r.kill()
     assert p.returncode == 0 and r.returncode == 0, (lines, rout)
     m = json.loads((tmp_path / "o" / "metrics.json").read_text())
     one = run("polygon", robots=6, out=tmp_path / "one").metrics
