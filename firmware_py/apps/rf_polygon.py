@@ -14,7 +14,7 @@ from ..control import TWO_PI, beam_trig, formation, reverse_gear, wrap_angle
 from ..control.avoid import hits_robot, keep_right
 from ..control.consensus import majority, mirror_pull, total_energy, turn_sign
 from ..control.drive import capped_wheels, slew, stop_speed, twist
-from ..control.radio import decode_energy, encode_energy
+from ..control.radio import _ENERGY, _ENERGY_VOTE, decode_energy, encode_energy  # noqa: F401 - decode_energy: the spec
 from ..params import ANY, NON_NEGATIVE, POSITIVE, UNIT, ParamSpec, between
 
 _TINY = 1e-12
@@ -553,12 +553,13 @@ class RfPolygon(App):
         share = self._share
         a = self._brake
         lag = dt + self._brake_lag
+        lag2, sqrt = lag * lag, math.sqrt
         for q in range(count):
             c = cs[q] * sgn                            # closing speed per unit |v|
             if c > 1e-9:
                 gap = gaps[q]
-                if gap > 0.0:
-                    allowed = stop_speed(gap, share, a, lag) / c
+                if gap > 0.0:                          # control.drive.stop_speed, inlined
+                    allowed = a * (sqrt(lag2 + 2.0 * share * gap / a) - lag) / c
                 else:
                     allowed = 0.0
                 if allowed < lim:
@@ -576,11 +577,24 @@ class RfPolygon(App):
 
     def _ingest_radio(self, obs: Observation) -> None:
         """Store the latest (energy, vote) per source; ignore anything malformed (6.)."""
+        # control.radio.decode_energy, inlined (a call per message a tick: 7 % of the robot's time)
+        rx_e, rx_s, rx_t, t_s = self._rx_e, self._rx_s, self._rx_t, obs.t_s
+        unpack_ev, unpack_e, isfinite = _ENERGY_VOTE.unpack, _ENERGY.unpack, math.isfinite
         for src, payload in radio_items(obs.radio, self.n_robots, self.robot_id):
-            got = decode_energy(payload)
-            if got is not None:
-                self._rx_e[src], self._rx_s[src] = got
-                self._rx_t[src] = obs.t_s
+            size = len(payload)
+            if size == 5:
+                val, sig = unpack_ev(payload)
+                if sig not in (-1, 0, 1):
+                    continue
+            elif size == 4:
+                val = unpack_e(payload)[0]
+                sig = 0
+            else:
+                continue
+            if val >= 0.0 and isfinite(val):
+                rx_e[src] = val
+                rx_s[src] = sig
+                rx_t[src] = t_s
 
     def _vote(self, t_s: float) -> int:
         """Majority of this robot's last broadcast vote and the fresh received votes; a tie
