@@ -101,13 +101,13 @@ def positive_int(text: str) -> int:
     return v
 
 
-def make_out_dir(path: Path, prog: str = "shoal") -> bool:
+def make_out_dir(path: Path, prog: str = "shoal", what: str = "results folder") -> bool:
     """Create the results folder (and its parents) before anything starts; False, with the
     reason on stderr, if it cannot be."""
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        print(f"{prog}: --out {path}: cannot create the results folder: {exc.strerror or exc}",
+        print(f"{prog}: --out {path}: cannot create the {what}: {exc.strerror or exc}",
               file=sys.stderr)
         return False
     return True

@@ -171,7 +171,6 @@ def add_robots_args(p: argparse.ArgumentParser) -> None:
 
 def cmd_robots(args: argparse.Namespace) -> int:
     from bus.zenoh_bus import ZenohBus, free_tcp_endpoint, lease_ms_for
-    from firmware_py.__main__ import PR_SET_PDEATHSIG  # noqa: F401 - the spawner's robots die with it
 
     from .launcher import ROBOT_NICE, precompile_firmware
     from .spawn import Spawner

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
-from .cli import positive_int
+from .cli import make_out_dir, positive_int
 from .scenario import ScenarioError, load_scenario, parse_set
 
 EXIT_OK, EXIT_SOME_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -728,11 +728,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     jobs = args.jobs or default_jobs()
     out_dir = args.out or Path("results") / f"sweep-{name}-{time.strftime('%Y%m%d-%H%M%S')}-{os.getpid()}"
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"shoal sweep: --out {out_dir}: cannot create the sweep folder: {exc.strerror or exc}",
-              file=sys.stderr)
+    if not make_out_dir(out_dir, "shoal sweep", "sweep folder"):
         return EXIT_BAD_INPUT
     columns = csv_metrics(chosen)
     (out_dir / "sweep.json").write_text(json.dumps({

@@ -13,8 +13,8 @@ from ..app import App, Command, Observation, radio_items, register
 from ..control import TWO_PI, beam_trig, formation, reverse_gear, wrap_angle
 from ..control.avoid import hits_robot, keep_right
 from ..control.consensus import majority, mirror_pull, total_energy, turn_sign
-from ..control.drive import capped_wheels, slew, stop_speed, twist
-from ..control.radio import _ENERGY, _ENERGY_VOTE, decode_energy, encode_energy  # noqa: F401 - decode_energy: the spec
+from ..control.drive import capped_wheels, slew, twist
+from ..control.radio import _ENERGY, _ENERGY_VOTE, encode_energy
 from ..params import ANY, NON_NEGATIVE, POSITIVE, UNIT, ParamSpec, between
 
 _TINY = 1e-12
