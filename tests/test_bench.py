@@ -3,6 +3,8 @@ import json
 import subprocess
 import sys
 
+import numpy as np
+
 from bus.frames import unpack
 from tools.bench import _bundle_of, floor_ticks_per_s
 
@@ -28,3 +30,17 @@ def test_bench_startup_section_prints_json():
 def test_bench_rejects_an_unknown_section():
     p = subprocess.run([sys.executable, "-m", "tools.cli", "bench", "nope"], capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "nope" in p.stderr
+
+
+def test_a_realtime_run_at_another_robot_count_gets_a_start_at_the_scenarios_density():
+    from tools.bench import scaled_start
+    from tools.launcher import build_simulator
+    from tools.scenario import load_scenario
+    assert scaled_start("fish-unification", None) == [] and scaled_start("fish-unification", 120) == []
+    assert scaled_start("fish-maintenance", 200) == []          # a random start scales by itself
+    sets = scaled_start("fish-unification", 200)
+    sc = load_scenario("fish-unification", sets, {"run.robots": 200})
+    xy = build_simulator(sc).poses[:, :2]
+    assert xy.shape == (200, 2)
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(200) * 1e9
+    assert d.min() >= sc.start.min_separation_m - 1e-9 and sc.start.min_separation_m >= 0.5

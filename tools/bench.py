@@ -154,6 +154,30 @@ def _memory_kb(pids: list[int]) -> tuple[int, int]:
     return rss, pss
 
 
+def scaled_start(name: str, robots: int | None) -> list[str]:
+    """``--set`` overrides that let a scenario with given start poses run with ``robots`` robots:
+    a random start at the poses' density (their bounding box grown by sqrt(robots / N) about its
+    centre, their closest spacing kept; for fish-unification that is one scattered school rather
+    than two patches). Nothing for the scenario's own count or another start mode."""
+    import math
+
+    import numpy as np
+
+    from .scenario import load_scenario
+    sc = load_scenario(name)
+    n0 = sc.run.robots
+    if not robots or robots == n0 or sc.start.mode != "poses":
+        return []
+    xy = np.array(sc.start.poses, dtype=float)[:, :2]
+    cx, cy = (xy.min(axis=0) + xy.max(axis=0)) / 2.0
+    hw, hh = (xy.max(axis=0) - xy.min(axis=0)) / 2.0 * math.sqrt(robots / n0) + 0.5
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    d[np.arange(n0), np.arange(n0)] = np.inf
+    sep = round(0.9 * float(d.min()), 3)
+    return ['start.mode="random"', f"start.area=[{cx - hw:.3f},{cy - hh:.3f},{cx + hw:.3f},{cy + hh:.3f}]",
+            f"start.min_separation_m={sep}", "start.poses=[]"]
+
+
 def realtime_section(name: str = REALTIME_CASE[0], duration_s: float = REALTIME_CASE[1], robots: int | None = None,
                      say=print) -> dict:
     mem: dict = {}
@@ -163,7 +187,7 @@ def realtime_section(name: str = REALTIME_CASE[0], duration_s: float = REALTIME_
         time.sleep(1.0)                                   # let them settle into the loop
         mem["robots_rss_kb"], mem["robots_pss_kb"] = _memory_kb([r.proc.pid for r in procs])
         mem["launcher_rss_kb"], mem["launcher_pss_kb"] = _memory_kb([os.getpid()])
-    m = run_builtin(name, on_joined=sample, clock="realtime", duration_s=duration_s,
+    m = run_builtin(name, *scaled_start(name, robots), on_joined=sample, clock="realtime", duration_s=duration_s,
                     **({"robots": robots} if robots else {}))
     rt = m["realtime"]
     row = {"scenario": name, "robots": m["robots"], "duration_s": m["duration_s"], "realtime_factor": m["realtime_factor"],
