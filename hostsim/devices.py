@@ -177,6 +177,16 @@ class MotorBoard:
                 rec[f"state{w}"] = self.motors.axis_state[:, w]
         return rec.tobytes(), dt.itemsize
 
+    def set_input_vel(self, i: int, node: int, input_vel_rev_s: float, t_s: float) -> None:
+        """``apply`` of a Set_Input_Vel frame (its velocity field), without the message object."""
+        w = node - m.ODRIVE_NODE_LEFT
+        if self.dead[i, w]:
+            self.motors.set_axis_state(i, w, m.AXIS_STATE_IDLE, t_s)     # unpowered: it hears nothing
+        elif self.control_mode[i, w] != m.CONTROL_MODE_VELOCITY or not math.isfinite(input_vel_rev_s):
+            self.rejected += 1
+        else:
+            self.motors.set_velocity(i, w, input_vel_rev_s * TWO_PI, t_s)
+
     def apply(self, i: int, node: int, msg: m.Message, t_s: float) -> None:
         w = node - m.ODRIVE_NODE_LEFT
         mot = self.motors

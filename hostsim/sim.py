@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bus import messages as m
-from bus.frames import pack
+from bus.frames import pack, unpack
 from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
 from .faults import FaultPlan
@@ -34,6 +34,13 @@ LINK_MOTOR, LINK_SENSOR = 1, 2      # link classes inside a robot, for their RNG
 
 
 _first = itemgetter(0)
+
+# Simulator._apply_plain: the frames of a robot's usual tx bundle, by id, and their lengths.
+_VEL, _RADIO, _TELEMETRY, _DONE = "vel", "radio", "telemetry", "done"
+_PLAIN = {m.odrive_id(node, m.SetInputVel.CMD): _VEL for node in m.WHEEL_NODES}
+_PLAIN.update({m.RadioTx.CAN_ID: _RADIO, m.Telemetry.CAN_ID: _TELEMETRY, m.TickDone.CAN_ID: _DONE})
+_PLAIN_LEN = {_VEL: m.SetInputVel.FMT.size, _RADIO: -1, _TELEMETRY: m.Telemetry.FMT.size, _DONE: m.TickDone.FMT.size}
+_VEL_UNPACK, _TELEMETRY_UNPACK, _DONE_UNPACK = m.SetInputVel.FMT.unpack, m.Telemetry.FMT.unpack, m.TickDone.FMT.unpack
 
 
 def robot_rngs(seed: int, n: int, stream: int) -> list[np.random.Generator]:
@@ -255,6 +262,10 @@ class Simulator:
         go on air at the next ``sense`` or ``advance`` (``flush_radio``), all of a tick's
         together: the poses have not moved in between, so that is when they were sent."""
         self.counters.bundles_in += 1
+        if self._motor_clean:
+            done = self._apply_plain(i, payload, expect_tick)
+            if done is not None:
+                return done
         msgs, bad = decode_tx(payload)
         self.counters.malformed += bad
         if expect_tick is not None:
@@ -301,6 +312,67 @@ class Simulator:
                 stats.record_latency(0.0, wheels)
         else:
             self._apply_motor_frames(i)
+        return True
+
+    def _apply_plain(self, i: int, payload: bytes, expect_tick: int | None) -> bool | None:
+        """``apply``'s fast path for the bundle every robot sends every tick: its two wheels'
+        velocity set-points, radio fragments, telemetry and one TICK_DONE, each of its catalogue
+        length, on a clean motor link. The same effects in the same order as the general path
+        below, without building a message object per frame; None (nothing done) for any other
+        bundle, which the general path then handles."""
+        try:
+            frames = unpack(payload)
+        except m.MalformedFrame:
+            return None
+        done = None
+        for can_id, data in frames:
+            kind = _PLAIN.get(can_id)
+            if kind is None or len(data) != _PLAIN_LEN[kind]:
+                if kind is _RADIO and 1 <= len(data) <= 8:
+                    continue
+                return None
+            if kind is _DONE:
+                if done is not None:
+                    return None
+                done = _DONE_UNPACK(data)
+        if done is None:
+            return None
+        if expect_tick is not None and done[0] != expect_tick & 0xFFFFFFFF:
+            self.counters.stale += 1
+            return False
+        board, t_s, wheels = self.board, self.t_s, 0
+        for can_id, data in frames:
+            kind = _PLAIN[can_id]
+            if kind is _VEL:
+                board.set_input_vel(i, can_id >> 5, _VEL_UNPACK(data)[0], t_s)
+                wheels += 1
+            elif kind is _RADIO:
+                try:
+                    packet = self._tx_reassembly.feed(i, data[0], data[1:])
+                except m.MalformedFrame:             # a fragment index past its count
+                    self.counters.malformed += 1
+                    continue
+                if packet is None:
+                    continue
+                if len(packet) > m.MAX_RADIO_PAYLOAD:
+                    self.counters.malformed += 1
+                    continue
+                self.counters.radio_broadcasts += 1
+                self._outbox.append((i, packet))
+            elif kind is _TELEMETRY:
+                index, _count, _reserved, value = _TELEMETRY_UNPACK(data)
+                if index < self.telemetry.shape[1]:
+                    self.telemetry[i, index] = value
+            else:
+                tick, overruns = done[0], done[1]
+                if overruns < self.robot_overruns[i]:     # a fresh process counts from 0 again
+                    self.overruns_banked[i] += self.robot_overruns[i]
+                self.robot_overruns[i] = overruns
+                self.last_done_tick[i] = tick
+        if wheels:
+            stats = self.link_stats["motor"]
+            stats.sent += wheels
+            stats.record_latency(0.0, wheels)
         return True
 
     def flush_radio(self) -> None:

@@ -135,3 +135,43 @@ def test_goal_beacons_and_anonymous_readings():
     assert [n.id for n in rt.rab.neighbours] == [-1]                          # anonymous: no ids
     sim.t_s = 16.0                                                            # the moving goal came within range
     assert len(firmware_view(sim.sense(1)[0]).goal.goals) == 2
+
+
+def _state(sim):
+    return (sim.motors.setpoint_rad_s.tolist(), sim.motors.last_cmd_s.tolist(), sim.motors.axis_state.tolist(),
+            np.nan_to_num(sim.telemetry, nan=-1.0).tolist(), sim.robot_overruns.tolist(), sim.overruns_banked.tolist(),
+            list(sim.last_done_tick), list(sim._outbox), vars(sim.counters), sim.board.rejected,
+            sim.link_stats["motor"].sent, sim.link_stats["motor"].delivered)
+
+
+def test_the_usual_tx_bundle_fast_path_has_the_general_paths_effects():
+    """Simulator.apply's fast path (wheels, radio, telemetry, TICK_DONE) against the general
+    decode-everything path, on the same bundles: well-formed, stale, torn, odd ones."""
+    vel = lambda node, v: m.encode(m.SetInputVel(v, 0.0), node)
+    done = lambda tick, over=0: m.encode(m.TickDone(tick, over, 0))
+    tel = lambda k, v: m.encode(m.Telemetry(k, 2, 0, v))
+    radio = [m.encode(m.RadioTx(part, frag)) for frag, part in m.fragments(b"0123456789abcdef", m.RADIO_TX_CHUNK, 1)]
+    mode = m.encode(m.SetControllerMode(m.CONTROL_MODE_VELOCITY, m.INPUT_MODE_PASSTHROUGH), 1)
+    bundles = [
+        (0, [vel(1, 0.5), vel(2, -0.25), *radio, tel(0, 1.5), tel(1, 2.5), done(0)], 0),
+        (1, [vel(1, 1e9), vel(2, float("nan")), done(0, 3)], 0),        # saturated; NaN rejected
+        (1, [vel(1, 0.1), done(0, 1)], 0),                              # a fresh process: overruns banked
+        (0, [vel(1, 0.2), done(7)], 0),                                 # stale: nothing applied
+        (0, [vel(1, 0.3), done(0), done(0)], 0),                        # two TICK_DONEs: stale
+        (0, [vel(1, 0.4)], None),                                       # real time: no TICK_DONE needed
+        (1, [vel(1, 0.6), (0x7FF, b"x"), done(0)], 0),                  # an unknown frame among them
+        (1, [vel(1, 0.7), (vel(2, 0.1)[0], b"abc"), done(0)], 0),       # a torn set-point
+        (0, [mode, vel(2, 0.8), done(0)], 0),                           # a frame only the general path knows
+        (0, [(m.RadioTx.CAN_ID, bytes([0x10]) + b"x"), done(0)], 0),    # fragment index past its count
+    ]
+    fast, general = make_sim([[0, 0, 0], [1, 0, 0]]), make_sim([[0, 0, 0], [1, 0, 0]])
+    general._apply_plain = lambda *a: None
+    for sim in (fast, general):
+        sim.set_telemetry(2)
+    for rid, frames, tick in bundles:
+        payload = pack(frames)
+        assert fast.apply(rid, payload, expect_tick=tick) == general.apply(rid, payload, expect_tick=tick)
+        assert _state(fast) == _state(general)
+    assert fast.counters.stale == 2 and fast.counters.malformed >= 3 and fast.board.rejected == 1
+    assert fast.apply(0, b"\x01", expect_tick=0) == general.apply(0, b"\x01", expect_tick=0)   # truncated bundle
+    assert _state(fast) == _state(general)
