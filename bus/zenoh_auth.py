@@ -14,10 +14,18 @@ Credentials never go on a command line: each robot gets the path of its own file
 a private 0700 directory that the launcher removes at the end of the run), JSON
 ``{"user": ..., "password": ...}``.
 
-Standard library only (the firmware imports it); ``apply`` takes a ``zenoh.Config``.
+A run that listens on a ``tls/`` endpoint (links that leave loopback) also makes its own TLS
+certificates there (``bus.zenoh_tls``); the robot host's and the observer's files then carry a
+``"tls"`` object too (``{"ca": PEM, "certificate": PEM, "private_key": PEM}``: the run's
+authority and a client certificate it signed), which a session connecting to a ``tls/`` endpoint
+uses (``TlsClient``). usrpwd and the ACL stay on over TLS.
+
+Standard library only (the firmware imports it; ``bus.zenoh_tls``, which needs ``cryptography``,
+only when a run listens on ``tls/``); ``apply`` takes a ``zenoh.Config``.
 """
 from __future__ import annotations
 
+import base64
 import json
 import os
 import secrets
@@ -48,18 +56,48 @@ class CredentialsError(ValueError):
 
 
 @dataclass(frozen=True)
+class TlsClient:
+    """The connecting side of a TLS link to a run's router (PEM text): the run's authority (to
+    check the router's certificate, and its name: ``verify_name_on_connect``) and the client
+    certificate and key the router asks for (mutual TLS). Given to zenoh inline (its
+    ``*_base64`` keys), so the key is written to no other file on the robot host."""
+    ca: str
+    certificate: str
+    private_key: str
+
+    @classmethod
+    def from_json(cls, data: dict) -> "TlsClient":
+        return cls(str(data["ca"]), str(data["certificate"]), str(data["private_key"]))
+
+    def apply(self, conf) -> None:
+        tls = "transport/link/tls/"
+        for key, pem in (("root_ca_certificate_base64", self.ca), ("connect_certificate_base64", self.certificate),
+                         ("connect_private_key_base64", self.private_key)):
+            conf.insert_json5(tls + key, json.dumps(base64.b64encode(pem.encode()).decode()))
+        conf.insert_json5(tls + "enable_mtls", "true")               # send the client certificate
+        conf.insert_json5(tls + "verify_name_on_connect", "true")    # the router's SAN must be the address dialled
+
+    def __repr__(self) -> str:
+        return "TlsClient(<the run's CA, a client certificate and its key>)"
+
+
+@dataclass(frozen=True)
 class Credentials:
-    """A client's zenoh user and password (``transport/auth/usrpwd/{user,password}``)."""
+    """A client's zenoh user and password (``transport/auth/usrpwd/{user,password}``), and for a
+    robot host of a run listening on ``tls/``, its TLS client side (``tls``)."""
     user: str
     password: str
+    tls: TlsClient | None = None
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Credentials":
-        """Read a credentials file written by ``RunAuth`` (JSON with ``user`` and ``password``)."""
+        """Read a credentials file written by ``RunAuth`` (JSON with ``user`` and ``password``,
+        and ``tls`` in a robot host's file of a run that listens on ``tls/``)."""
         try:
             data = json.loads(Path(path).read_text())
-            return cls(str(data["user"]), str(data["password"]))
-        except (OSError, ValueError, KeyError, TypeError) as exc:
+            tls = TlsClient.from_json(data["tls"]) if data.get("tls") is not None else None
+            return cls(str(data["user"]), str(data["password"]), tls)
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
             raise CredentialsError(f"cannot read zenoh credentials from {path}: {exc}") from None
 
     def apply(self, conf) -> None:
@@ -67,7 +105,7 @@ class Credentials:
         conf.insert_json5("transport/auth/usrpwd/password", json.dumps(self.password))
 
     def __repr__(self) -> str:                 # never print a password by accident
-        return f"Credentials(user={self.user!r}, password=<hidden>)"
+        return f"Credentials(user={self.user!r}, password=<hidden>{', tls' if self.tls else ''})"
 
 
 def _write_private(path: Path, text: str) -> None:
@@ -142,22 +180,36 @@ class RunAuth:
     """One run's credentials: ``RunAuth(run_id, n_robots)`` writes a private directory with the
     router's user/password dictionary, one credentials file per robot (``path(k)``) and the
     observer's (``observer_path``); ``apply(conf)`` configures the router; ``close()`` removes
-    the directory."""
+    the directory. With ``tls/`` endpoints in ``listen`` it also makes the run's TLS
+    certificates there (``tls``: a ``zenoh_tls.RunCertificates``, None without) and puts the
+    client side in the robot host's and the observer's files."""
 
     def __init__(self, run_id: str, n_robots: int, parent: str | os.PathLike | None = None,
-                 remote: frozenset[int] = frozenset()) -> None:
+                 remote: frozenset[int] = frozenset(), listen: tuple[str, ...] = ()) -> None:
         self.run_id, self.n_robots, self.remote = run_id, n_robots, frozenset(remote)
         self.directory = Path(tempfile.mkdtemp(prefix=f"shoal-{run_id}-", dir=parent))   # mode 0700
         self.observer_path = self.directory / "observer.json"
         self.remote_path = self.directory / "robothost.json"     # for shoal robots on other machines
-        files = {robot_user(k): self.path(k) for k in range(n_robots)} | {OBSERVER_USER: self.observer_path}
-        if self.remote:
-            files[REMOTE_USER] = self.remote_path
-        passwords = {user: secrets.token_urlsafe(24) for user in files}                # no ':' in them
-        self.dictionary = self.directory / "users.txt"
-        _write_private(self.dictionary, "".join(f"{user}:{pw}\n" for user, pw in passwords.items()))
-        for user, path in files.items():
-            _write_private(path, json.dumps({"user": user, "password": passwords[user]}) + "\n")
+        self.tls = None
+        try:
+            tls_listen = [e for e in listen if e.startswith("tls/")]
+            if tls_listen:
+                from . import zenoh_tls                          # cryptography: host side, TLS runs only
+                self.tls = zenoh_tls.RunCertificates.generate(
+                    self.directory, run_id, [zenoh_tls.endpoint_host(e) for e in tls_listen])
+            files = {robot_user(k): self.path(k) for k in range(n_robots)} | {OBSERVER_USER: self.observer_path}
+            if self.remote:
+                files[REMOTE_USER] = self.remote_path
+            passwords = {user: secrets.token_urlsafe(24) for user in files}                # no ':' in them
+            self.dictionary = self.directory / "users.txt"
+            _write_private(self.dictionary, "".join(f"{user}:{pw}\n" for user, pw in passwords.items()))
+            bundle = {"tls": self.tls.client_bundle()} if self.tls is not None else {}
+            for user, path in files.items():
+                extra = bundle if user in (REMOTE_USER, OBSERVER_USER) else {}
+                _write_private(path, json.dumps({"user": user, "password": passwords[user], **extra}) + "\n")
+        except BaseException:
+            self.close()
+            raise
 
     def path(self, robot_id: int) -> Path:
         """Robot ``robot_id``'s credentials file."""
@@ -180,5 +232,5 @@ class RunAuth:
         self.close()
 
 
-__all__ = ["Credentials", "CredentialsError", "DISABLE_ENV", "OBSERVER_USER", "RunAuth", "access_control", "enabled",
+__all__ = ["Credentials", "CredentialsError", "TlsClient", "DISABLE_ENV", "OBSERVER_USER", "RunAuth", "access_control", "enabled",
            "observer_rules", "robot_rules", "robot_user"]

@@ -55,7 +55,10 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, auth
     e.g. a LAN address for robots on other machines) and links to the routers in ``connect``; a
     client connects to ``endpoint``. ``auth``: the run's ``zenoh_auth.RunAuth`` on the router
     (user dictionary and access control), a robot's ``zenoh_auth.Credentials`` on a client, or
-    None (an open bus: tests of the bus itself)."""
+    None (an open bus: tests of the bus itself). A ``tls/`` endpoint among those listened on or
+    connected to takes its TLS side from ``auth.tls``: the run's certificates on its router (a
+    listener that requires client certificates), a robot host's ``TlsClient`` when connecting;
+    ``tcp/`` links (everything on loopback) are unchanged."""
     if mode not in ("router", "client", "peer"):
         raise ValueError(f"zenoh mode must be router, client or peer, got {mode!r}")
     conf = zenoh.Config()
@@ -75,6 +78,14 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, auth
         conf.insert_json5("listen/endpoints", "[]")   # a client listens on nothing
     if auth is not None:
         auth.apply(conf)
+    tls = [e for e in ((endpoint, *listen, *connect) if mode == "router" else (endpoint,)) if e.startswith("tls/")]
+    if tls:
+        if getattr(auth, "tls", None) is None:
+            why = ("--credentials FILE: the robot-host file the run printed carries them" if mode != "router"
+                   or tls[0] in connect else "they are made with the run's credentials, which SHOAL_ZENOH_AUTH=off "
+                   "switches off")
+            raise ValueError(f"{tls[0]}: a tls/ link needs the run's certificates ({why})")
+        auth.tls.apply(conf)
     return conf
 
 

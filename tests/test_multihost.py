@@ -35,9 +35,11 @@ def shoal(*args):
     return [sys.executable, "-m", "tools.cli", *args]
 
 
-def start_run(tmp_path, addr, port, *extra):
+def start_run(tmp_path, addr, port, *extra, scheme="tcp"):
+    """``shoal run polygon`` (6 robots, 3-5 remote) listening on ``scheme/addr:port`` too; its
+    stderr lines, read as they come (tests/test_tls.py runs it over tls)."""
     p = subprocess.Popen(shoal("run", "polygon", "--robots", "6", "--quiet", "--no-record", "--out", str(tmp_path / "o"),
-                               "--listen", f"tcp/{addr}:{port}", "--remote", "3-5", *extra),
+                               "--listen", f"{scheme}/{addr}:{port}", "--remote", "3-5", *extra),
                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines: list[str] = []
     threading.Thread(target=lambda: lines.extend(iter(p.stderr.readline, "")), daemon=True).start()
@@ -53,8 +55,8 @@ def credentials_of(lines) -> list[str]:
     return []
 
 
-def robots_on(ns, addr, port, logs, lines=(), *extra):
-    return subprocess.Popen(["ip", "netns", "exec", ns, *shoal("robots", "--connect", f"tcp/{addr}:{port}",
+def robots_on(ns, addr, port, logs, lines=(), *extra, scheme="tcp"):
+    return subprocess.Popen(["ip", "netns", "exec", ns, *shoal("robots", "--connect", f"{scheme}/{addr}:{port}",
                                                                "--logs", str(logs), *credentials_of(lines), *extra)],
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 

@@ -144,7 +144,8 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
                    help="do not spawn robot K: wait for a firmware you start (the command is printed)")
     p.add_argument("--listen", action="append", default=[], metavar="tcp/ADDR:PORT",
                    help="the run's router also listens here, for robots on other machines (explicit only: "
-                        "by default everything stays on loopback)")
+                        "by default everything stays on loopback); tls/ADDR:PORT: mutual TLS with "
+                        "certificates the run makes")
     p.add_argument("--remote", metavar="IDS",
                    help="robots IDS (e.g. 60-119 or 3,5,7) are started by `shoal robots` on other machines")
     p.add_argument("--restart", choices=["no", "on-failure"],

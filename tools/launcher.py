@@ -289,7 +289,7 @@ def open_transport(sc: Scenario, run_id: str, out_dir: Path, record_can: bool, e
     no authentication)."""
     if sc.run.bus == "zenoh":
         endpoint = free_tcp_endpoint()
-        auth = zenoh_auth.RunAuth(run_id, sc.run.robots, remote=remote) if zenoh_auth.enabled() else None
+        auth = zenoh_auth.RunAuth(run_id, sc.run.robots, remote=remote, listen=listen) if zenoh_auth.enabled() else None
         try:
             with ZenohBus(run_id, mode="router", endpoint=endpoint, auth=auth, lease_ms=lease_ms_for(sc.run.clock),
                           listen=listen) as bus:
@@ -351,6 +351,9 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
         raise ValueError(f"--external/--remote {bad[0]}: robot ids are 0..{sc.run.robots - 1}")
     if remote and (sc.run.bus != "zenoh" or not listen):
         raise ValueError("--remote needs the zenoh bus and a --listen address other machines can reach")
+    if any(e.startswith("tls/") for e in listen) and (sc.run.bus != "zenoh" or not zenoh_auth.enabled()):
+        raise ValueError("--listen tls/...: TLS needs the zenoh bus and the run's credentials (its certificates "
+                         f"are made with them; {zenoh_auth.DISABLE_ENV}=off switches them off)")
     out_dir.mkdir(parents=True, exist_ok=True)
     res.write_scenario(out_dir, sc)
     sim = build_simulator(sc)
@@ -383,7 +386,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
             host.listen()                           # before anything can connect and say hello
             if remote:
                 from .remote import ASSIGN_TOPIC, Assigner, _ids_text
-                cred_note = (f" --credentials FILE   (FILE: a copy of {auth.remote_path}, readable by you only)"
+                cred_note = (f" --credentials FILE   (FILE: a copy of {auth.remote_path}, readable by you only"
+                             + ("; it carries the run's TLS client certificate and key" if auth.tls else "") + ")"
                              if auth is not None else "")
                 argv_of = lambda k: firmware_command(sc, k, run_id, endpoint, managed=False)[3:]   # noqa: E731
                 transport.bus.serve(ASSIGN_TOPIC, Assigner(remote, argv_of, host.present_robots, lambda: list(host.joins),

@@ -1,5 +1,7 @@
 """Robots on other machines: the run's side (``shoal run --listen ADDR --remote IDS``) and the
 robots' side (``shoal robots --connect tcp/HOST:PORT``), both on zenoh's own router mesh.
+With ``tls/`` on both sides the link between the machines is mutual TLS with the run's own
+certificates (``bus.zenoh_tls``; the robot-host credentials file carries the client side).
 
 The run's router listens on loopback as always and, given ``--listen``, on that address too. It
 answers one zenoh query, ``shoal/<run>/host/assign``: which of the remote robots an asker is to
@@ -132,12 +134,13 @@ def ask(connect: str, want: list[int] | None, timeout_s: float = 10.0, auth=None
 
 class _LocalAuth:
     """The robot host's router: it authenticates to the run's router with the robot-host
-    credentials, and admits its own robots with the same (a dictionary of that one user)."""
+    credentials (and, over ``tls/``, the run's client certificate: ``tls``), and admits its own
+    robots with the same user and password (a dictionary of that one user)."""
 
     def __init__(self, creds) -> None:
         import os
         import tempfile
-        self.creds = creds
+        self.creds, self.tls = creds, creds.tls
         self.directory = Path(tempfile.mkdtemp(prefix="shoal-robots-"))     # 0700
         self.dictionary = self.directory / "users.txt"
         fd = os.open(self.dictionary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
@@ -161,10 +164,12 @@ def robots_main(argv: list[str] | None = None) -> int:
 
 
 def add_robots_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect", required=True, metavar="tcp/HOST:PORT", help="the run's router (its --listen address)")
+    p.add_argument("--connect", required=True, metavar="tcp/HOST:PORT",
+                   help="the run's router (its --listen address; tls/HOST:PORT for TLS)")
     p.add_argument("--robots", metavar="IDS", help="only these of the run's remote robots (e.g. 60-89)")
     p.add_argument("--credentials", type=Path, metavar="FILE",
-                   help="the robot-host credentials the run printed (a copy of its robothost.json)")
+                   help="the robot-host credentials the run printed (a copy of its robothost.json; "
+                        "over tls/ it carries the run's TLS client certificate too)")
     p.add_argument("--logs", type=Path, help="where the robots' logs go (default shoal-robots-RUNID/)")
     p.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for the run to answer")
 
