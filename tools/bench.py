@@ -250,29 +250,35 @@ def _run_cli(*args: str, on_started=None, timeout_s: float = 600.0) -> dict:
 
 def split_section(say=print) -> dict:
     """The same lockstep swarm on one host, then with half its robots on a second "host" (a
-    network namespace, tools.netns) behind a router of its own: what the extra routing hop costs."""
+    network namespace, tools.netns) behind a router of its own: what the extra routing hop costs,
+    over a plain TCP link and over the mutual-TLS link of ``--listen tls/...``."""
     from .netns import NamespaceError, other_host
     name, robots, duration = SPLIT_CASE
     base = ["--robots", str(robots), "--duration", str(duration)]
     one = _run_cli(name, *base)
     try:
         with other_host() as (ns, here, _there):
-            port = 17000 + os.getpid() % 1000
             remote = f"{robots // 2}-{robots - 1}"
-            holder: list = []
+            split = {}
+            for i, scheme in enumerate(("tcp", "tls")):
+                where = f"{scheme}/{here}:{17000 + i + os.getpid() % 1000 * 2}"
+                holder: list = []
 
-            def start_remote(lines) -> None:
-                cred = [l.split("a copy of ")[1].split(",")[0].strip() for l in lines if "a copy of " in l]
-                holder.append(subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "tools.cli", "robots",
-                                                "--connect", f"tcp/{here}:{port}", "--logs", tempfile.mkdtemp(),
-                                                *(["--credentials", cred[0]] if cred else [])],
-                                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-            try:
-                two = _run_cli(name, *base, "--listen", f"tcp/{here}:{port}", "--remote", remote, on_started=start_remote)
-            finally:
-                for p in holder:
-                    p.kill()
-                    p.wait()
+                def start_remote(lines, where=where, holder=holder) -> None:
+                    cred = [l.split("a copy of ")[1].split(",")[0].strip()
+                            for l in lines if "a copy of " in l]
+                    holder.append(subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "tools.cli",
+                                                    "robots", "--connect", where, "--logs", tempfile.mkdtemp(),
+                                                    *(["--credentials", cred[0]] if cred else [])],
+                                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                try:
+                    split[scheme] = _run_cli(name, *base, "--listen", where, "--remote", remote,
+                                             on_started=start_remote)
+                finally:
+                    for p in holder:
+                        p.kill()
+                        p.wait()
+            two, tls = split["tcp"], split["tls"]
     except NamespaceError as exc:
         say(f"split: skipped, no second host here ({exc})")
         return {"skipped": str(exc)}
@@ -281,11 +287,15 @@ def split_section(say=print) -> dict:
            "same_trajectory": one["trajectory_sha256"] == two["trajectory_sha256"],
            "rtt_ms_local": _median(two["rtt_ms"]["by_robot_median"][: robots // 2]),
            "rtt_ms_remote": _median(two["rtt_ms"]["by_robot_median"][robots // 2:]),
-           "rtt_ms_one_host": one["rtt_ms"]["median"]}
+           "rtt_ms_one_host": one["rtt_ms"]["median"],
+           "split_tls": tls["robot_ticks_per_s"], "ratio_tls": tls["robot_ticks_per_s"] / one["robot_ticks_per_s"],
+           "same_trajectory_tls": one["trajectory_sha256"] == tls["trajectory_sha256"],
+           "rtt_ms_remote_tls": _median(tls["rtt_ms"]["by_robot_median"][robots // 2:])}
     say(f"split: {name} with {robots} robots, lockstep: one host {row['one_host']:.0f} robot-ticks/s, robots {remote} "
         f"on a second host {row['split']:.0f} (ratio {row['ratio']:.2f}); round trip median: local "
-        f"{row['rtt_ms_local']:.2f} ms, remote {row['rtt_ms_remote']:.2f} ms"
-        f"{'' if row['same_trajectory'] else '  (TRAJECTORIES DIFFER)'}")
+        f"{row['rtt_ms_local']:.2f} ms, remote {row['rtt_ms_remote']:.2f} ms; over TLS {row['split_tls']:.0f} "
+        f"(ratio {row['ratio_tls']:.2f}), remote round trip {row['rtt_ms_remote_tls']:.2f} ms"
+        f"{'' if row['same_trajectory'] and row['same_trajectory_tls'] else '  (TRAJECTORIES DIFFER)'}")
     return row
 
 

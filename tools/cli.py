@@ -8,7 +8,7 @@
   shoal list         the built-in scenarios
   shoal sweep SCENARIO --param KEY=V1,V2 [--param ...] [--seeds 5] [--jobs J] [--out DIR]
   shoal bench [SECTION ...] [--json]   lockstep against the transport floor, real time, CAN, start-up
-  shoal robots --connect tcp/HOST:PORT [--robots IDS]   this machine's robots of a run started
+  shoal robots --connect tcp|tls/HOST:PORT [--robots IDS]   this machine's robots of a run started
                      elsewhere with --listen and --remote (docs/multi-host.md)
   shoal chaos [SCENARIO] [run options]   a run (default polygon, 120 s) under seeded kills, hangs,
                      reboots and partitions; its results checked

@@ -351,9 +351,14 @@ def run_scenario(sc: Scenario, out_dir: Path, *, progress=None, log=print,
         raise ValueError(f"--external/--remote {bad[0]}: robot ids are 0..{sc.run.robots - 1}")
     if remote and (sc.run.bus != "zenoh" or not listen):
         raise ValueError("--remote needs the zenoh bus and a --listen address other machines can reach")
-    if any(e.startswith("tls/") for e in listen) and (sc.run.bus != "zenoh" or not zenoh_auth.enabled()):
+    tls_listen = [e for e in listen if e.startswith("tls/")]
+    if tls_listen and (sc.run.bus != "zenoh" or not zenoh_auth.enabled()):
         raise ValueError("--listen tls/...: TLS needs the zenoh bus and the run's credentials (its certificates "
                          f"are made with them; {zenoh_auth.DISABLE_ENV}=off switches them off)")
+    if tls_listen:
+        from bus.zenoh_tls import endpoint_host      # a name the certificate can hold, before anything starts
+        for e in tls_listen:
+            endpoint_host(e)
     out_dir.mkdir(parents=True, exist_ok=True)
     res.write_scenario(out_dir, sc)
     sim = build_simulator(sc)
