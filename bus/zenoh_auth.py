@@ -232,5 +232,5 @@ class RunAuth:
         self.close()
 
 
-__all__ = ["Credentials", "CredentialsError", "TlsClient", "DISABLE_ENV", "OBSERVER_USER", "RunAuth", "access_control", "enabled",
-           "observer_rules", "robot_rules", "robot_user"]
+__all__ = ["Credentials", "CredentialsError", "DISABLE_ENV", "OBSERVER_USER", "RunAuth", "TlsClient", "access_control",
+           "enabled", "observer_rules", "robot_rules", "robot_user"]

@@ -81,7 +81,7 @@ def make_config(mode: str, endpoint: str, lease_ms: int = DEFAULT_LEASE_MS, auth
     tls = [e for e in ((endpoint, *listen, *connect) if mode == "router" else (endpoint,)) if e.startswith("tls/")]
     if tls:
         if getattr(auth, "tls", None) is None:
-            why = ("--credentials FILE: the robot-host file the run printed carries them" if mode != "router"
+            why = ("--credentials FILE: the robot-host file of a run listening on tls/ carries them" if mode != "router"
                    or tls[0] in connect else "they are made with the run's credentials, which SHOAL_ZENOH_AUTH=off "
                    "switches off")
             raise ValueError(f"{tls[0]}: a tls/ link needs the run's certificates ({why})")

@@ -75,7 +75,8 @@ def san_of(host: str) -> x509.GeneralName:
 
 
 def _name(cn: str) -> x509.Name:
-    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "shoal"), x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "shoal"),
+                      x509.NameAttribute(NameOID.COMMON_NAME, cn)])
 
 
 def _pem_key(key: ec.EllipticCurvePrivateKey) -> str:

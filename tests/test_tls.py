@@ -88,7 +88,8 @@ def test_the_server_certificate_names_the_listen_addresses_and_the_authority_che
                 verifier.build_client_verifier().verify(load(other.tls.client_certificate), [])
 
 
-@pytest.mark.parametrize("endpoint, why", [("tls/0.0.0.0:7447", "name the address"), ("tls/[::]:7447", "name the address"),
+@pytest.mark.parametrize("endpoint, why", [("tls/0.0.0.0:7447", "name the address"),
+                                           ("tls/[::]:7447", "name the address"),
                                            ("tls/10.1.0.1", "tls/ADDR:PORT"), ("tls/:7447", "tls/ADDR:PORT")])
 def test_a_tls_endpoint_no_certificate_can_name_is_refused_and_leaves_nothing(endpoint, why, tmp_path):
     with pytest.raises(zenoh_tls.TlsEndpointError, match=why):
