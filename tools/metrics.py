@@ -194,8 +194,9 @@ def goal_reached_time(t: np.ndarray, poses: np.ndarray, goal_xy: np.ndarray, rad
 
 
 def lattice_metrics(t: np.ndarray, poses: np.ndarray, d_u: float, goals_xy: list[np.ndarray] = ()) -> tuple[dict, dict]:
-    """Seed 004's figures: lattice quality and groups at the end (and both over time), time
-    the centroid reached each goal (``goals_xy``: per goal, (T, 2) positions)."""
+    """Seed 004's figures: lattice quality and groups at the end (and both over time), the
+    time the school became one group for good (``one_group_at_s``, None if it is not one group
+    at the end), time the centroid reached each goal (``goals_xy``: per goal, (T, 2) positions)."""
     quality, counts = [], []
     for p in poses:                                   # one distance matrix per tick serves both
         r = _pair_distances(np.asarray(p, dtype=float)[:, :2])
@@ -204,10 +205,45 @@ def lattice_metrics(t: np.ndarray, poses: np.ndarray, d_u: float, goals_xy: list
     series = {"groups": np.array(counts),
               "lattice": np.array([np.nan if q is None else q for q in quality])}
     m = {"lattice_quality_final": lattice_quality(poses[-1], d_u),
-         "groups_final": int(series["groups"][-1]), "groups_max": int(series["groups"].max())}
+         "groups_final": int(series["groups"][-1]), "groups_max": int(series["groups"].max()),
+         "one_group_at_s": stays_from(t, series["groups"] == 1)}
     reached = [goal_reached_time(t, poses, g) for g in goals_xy]
     m["goal_reached_time_s"] = reached[0] if len(reached) == 1 else (reached or None)
     return m, series
+
+
+def slot_error_series(poses: np.ndarray, slots: np.ndarray, leader: int, b_d_m: float = 1.0) -> np.ndarray:
+    """Seed 001's E_D (eq. 13) against the slots the followers are given, per sample: (T,).
+
+    E_D(t) = 1 / (|b_D| N_F) sum over followers i of [ mean over the other robots j of
+    | |p_j - p_i| - |b'_ij| | ],  b'_ij = s_j - s_i,
+
+    with ``slots`` the slot of every robot (leader's frame; only differences count), (N, 2) or
+    per sample (T, N, 2) when they change (lft's transformation); the graph fully connected,
+    as in the seed's S1 experiments; ``b_d_m`` the formation's scale |b_D|. Unlike
+    formation_error_series it leaves the leader out and judges the followers against their
+    current (transformed) slots. NaN for fewer than 2 robots.
+    """
+    p = np.asarray(poses, dtype=np.float64)[..., :2]
+    n_t, n = p.shape[:2]
+    if n < 2:
+        return np.full(n_t, np.nan)
+    s = np.broadcast_to(np.asarray(slots, dtype=np.float64)[..., :2], (n_t, n, 2))
+    d = np.linalg.norm(p[:, None, :, :] - p[:, :, None, :], axis=-1)          # (T, N, N): [i, j]
+    b = np.linalg.norm(s[:, None, :, :] - s[:, :, None, :], axis=-1)
+    per_robot = np.abs(d - b).sum(axis=2) / (n - 1)                           # the diagonal is 0
+    followers = [i for i in range(n) if i != leader]
+    return per_robot[:, followers].mean(axis=1) / b_d_m
+
+
+def stays_from(t: np.ndarray, ok: np.ndarray) -> float | None:
+    """First time from which ``ok`` (T,) bools holds to the end; None if it does not hold at
+    the end (e.g. the time a school becomes one group for good)."""
+    ok = np.asarray(ok, dtype=bool)
+    if ok.size == 0 or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return float(t[0] if bad.size == 0 else t[bad[-1] + 1])
 
 
 def tension_energy(positions: np.ndarray, edges, desired: np.ndarray, k: float = 1.0) -> float:

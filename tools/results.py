@@ -52,6 +52,28 @@ def goal_tracks(sim, t: np.ndarray) -> list[np.ndarray]:
     return [np.array([sim.goal_positions(tk)[g] for tk in t]) for g in range(len(sim.goals))]
 
 
+def follower_slots(sc: Scenario, tel: np.ndarray | None, names: tuple[str, ...]) -> np.ndarray | None:
+    """The slot each robot of a leader-follower run is given, by the app's own definition: lft's
+    slots transformed by each follower's obstacle density, psi_i(eta_i) (eq. 10-11, eta from
+    the telemetry, 0 before a robot's first step; the seed applies the new bias at once, the
+    app approaches it at bias_rate_mps), (T, N, 2); observer-lf's fixed offsets, (N, 2); None for another app."""
+    import random
+    from firmware_py.app import get_app
+    from .scenario_app import geometry_of
+    n, lead = sc.run.robots, sc.formation.leader
+    if not 0 <= lead < n or n < 2:
+        return None
+    app = get_app(sc.app.name)(lead, n, dict(sc.app.params), geometry_of(sc.robot), random.Random(0))
+    if hasattr(app, "slot_target"):                                  # lft
+        if tel is None or "eta" not in names:
+            return np.array(app.slots0, dtype=float)
+        eta = np.nan_to_num(tel[:, :, names.index("eta")], nan=0.0)     # NaN before a robot's first step: eta 0
+        return np.array([[app.slot_target(i, float(e)) for i, e in enumerate(row)] for row in eta])
+    if hasattr(app, "offsets"):                                      # observer-lf
+        return np.array(app.offsets, dtype=float)
+    return None
+
+
 def _clean(x):
     """JSON-safe: numpy scalars to Python, NaN/inf to None."""
     if isinstance(x, dict):
@@ -96,6 +118,7 @@ E_D_SERIES, GROUPS_SERIES = "formation error E_D", "groups (links < 1.5 d_u)"
 E_O_SERIES, E_A_SERIES = "orientation error E_O", "obstacle density E_A"
 EST_SERIES, ENERGY_SERIES = "estimation error [m]", "energy"
 LATTICE_SERIES = "lattice quality"
+SLOT_SERIES = "slot error (seed 001 E_D)"       # in the series dict, not in series.csv
 # series.csv's column for each series (plot labels stay readable; columns stay machine-friendly)
 SERIES_COLUMNS = {E_D_SERIES: "formation_error", ENERGY_SERIES: "energy_m2", GROUPS_SERIES: "groups",
                   E_O_SERIES: "orientation_error", E_A_SERIES: "obstacle_density",
@@ -199,6 +222,10 @@ def compute_metrics(sc: Scenario, sim, result, failed,
     if sc.formation.leader >= 0 and len(t):
         series[E_O_SERIES] = mt.orientation_error_series(poses, sc.formation.leader)
         metrics["orientation_error_mean"] = float(np.mean(series[E_O_SERIES]))
+        slots = follower_slots(sc, result.extra.get("telemetry") if telemetry else None, tuple(telemetry))
+        if slots is not None:
+            series[SLOT_SERIES] = mt.slot_error_series(poses, slots, sc.formation.leader, sc.formation.edge_m)
+            metrics["slot_error_mean"] = float(np.mean(series[SLOT_SERIES]))
     return _clean(metrics), series
 
 
@@ -391,11 +418,14 @@ def summary(metrics: dict, out_dir: Path) -> str:
            ("shape error", f"final {_fmt(m['shape_error_final'])}  {reached}")]
           if m["formation_error_final"] is not None else []),
         *([("orientation error E_O", _fmt(m["orientation_error_mean"]))] if "orientation_error_mean" in m else []),
+        *([("slot error", f"mean {_fmt(m['slot_error_mean'])} (seed 001's E_D: followers against their slots)")]
+          if "slot_error_mean" in m else []),
         *([("estimation error", _fmt(m["estimation_error_final"], ".3f", " m (final)"))]
           if "estimation_error_final" in m else []),
         *([("obstacle density E_A", _fmt(m["obstacle_density_mean"]))] if "obstacle_density_mean" in m else []),
         *([("lattice quality", f"final {_fmt(m['lattice_quality_final'])}"),
-           ("groups", f"final {m['groups_final']}, max {m['groups_max']}"),
+           ("groups", f"final {m['groups_final']}, max {m['groups_max']}"
+                      + (f", one group from {m['one_group_at_s']:.1f} s" if m.get("one_group_at_s") is not None else "")),
            ("goal reached", _fmt(m["goal_reached_time_s"], ".1f", " s") if not isinstance(m["goal_reached_time_s"], list)
             else ", ".join(_fmt(x, ".1f", " s") for x in m["goal_reached_time_s"]))]
           if "lattice_quality_final" in m else []),
