@@ -1,4 +1,5 @@
-"""lft (seed 001): unit tests on fixed inputs and the S1 reproductions in tests/lf_harness.py."""
+"""lft (seed 001): unit tests of the law on fixed inputs, and the S1 scenarios in process
+(tools.inprocess.run_swarm: hostsim's motors, bodies, sensing and radio, the firmware runtime)."""
 from __future__ import annotations
 
 import math
@@ -12,25 +13,43 @@ from hypothesis import strategies as st
 
 from firmware_py.app import APPS, Command, Geometry, Neighbour, Observation
 from firmware_py.apps.lft import Lft, arc_contact, lft_lateral, lft_longitudinal
-
-from lf_harness import Sim, World, e_d, e_o, figure_eight, rng_for, wrap
+from tools import metrics as mt
+from tools.inprocess import run_swarm
+from tools.results import SLOT_SERIES
 
 GEO = Geometry()
 TRIANGLE = [[0.0, 0.0, 0.0], [-0.866, 0.5, 0.0], [-0.866, -0.5, 0.0]]   # heading +x
 
 
+def wrap(a: float) -> float:
+    return math.remainder(a, 2.0 * math.pi)
+
+
 def make(n=3, params=None):
-    return [Lft(i, n, dict(params or {}), GEO, rng_for(7, i)) for i in range(n)]
+    return [Lft(i, n, dict(params or {}), GEO, random.Random(7000 + i)) for i in range(n)]
 
 
-def frozen(apps, poses, ticks, world=None, **kw):
-    """Run ``ticks`` ticks with the bodies held where they are (sensing still happens)."""
-    sim = Sim(apps, poses, world or World(), **kw)
-    p0 = sim.pose.copy()
-    for _ in range(ticks):
-        sim.step()
-        sim.pose[:] = p0
-    return sim
+def still(apps, poses, ticks, pose_ids=(0,), beams=36, prox_max_m=3.0):
+    """Step every app ``ticks`` times on fixed poses (synthetic inputs, nobody moves): the exact
+    range and bearing of every other robot, a clear proximity ring, the localisation for
+    ``pose_ids``, each tick's broadcasts delivered at the next. Returns the last tick's
+    observations and commands."""
+    p = np.asarray(poses, dtype=float)
+    inbox: list[list] = [[] for _ in apps]
+    for k in range(ticks):
+        obs, cmds = [], []
+        for i, app in enumerate(apps):
+            nbs = [Neighbour(j, math.hypot(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]),
+                             wrap(math.atan2(p[j, 1] - p[i, 1], p[j, 0] - p[i, 0]) - p[i, 2]))
+                   for j in range(len(apps)) if j != i]
+            o = Observation(tick=k, t_s=0.1 * k, dt_s=0.1, neighbours=nbs, proximity_m=[prox_max_m] * beams,
+                            proximity_max_m=prox_max_m, radio=inbox[i],
+                            pose=tuple(p[i]) if i in pose_ids else None)
+            obs.append(o)
+            cmds.append(app.step(o))
+        inbox = [[(j, c.radio) for j, c in enumerate(cmds) if j != i and c.radio is not None]
+                 for i in range(len(apps))]
+    return obs, cmds
 
 
 # ---------------------------------------------------------------------------- contract
@@ -71,17 +90,26 @@ def test_remark1_checked():
 
 # ---------------------------------------------------------------------------- 1. headings
 def test_relative_heading_from_exchanged_bearings():
-    """phi_L - phi_i from alpha_ij - alpha_ji + pi, exact (int16 quantisation) while moving."""
-    apps = make(params={"waypoints": figure_eight(0, 0, 1.5)})
-    sim = Sim(apps, [[0, 0, math.pi / 2], [-0.5, -0.866, 1.9], [0.5, -0.866, 1.2]], pose=[0])
+    """phi_L - phi_i from alpha_ij - alpha_ji + pi while moving: lft-figure-eight, the followers
+    starting 0.33 and -0.37 rad off the leader, against the headings they sensed that tick.
+    Measured on hostsim (15 s): after the first second at most 0.017 rad, median 0.004 rad; the
+    first ticks (the leader starting to turn) 0.057 rad. (The kinematic harness, ideal wheels
+    and sensing on the tick's snapshot, had 2e-3.)"""
     errs = []
-    for k in range(150):
-        before = sim.pose.copy()
-        sim.step()
-        if k >= 2:
-            for i in (1, 2):
-                errs.append(abs(float(wrap(before[0, 2] - before[i, 2] - apps[i].psi))))
-    assert max(errs) < 2e-3
+
+    def observe(tick, sim, apps):
+        for i in (1, 2):
+            if tick >= 2 and apps[i].psi is not None:
+                errs.append((tick, abs(wrap(sim.poses[0, 2] - sim.poses[i, 2] - apps[i].psi))))
+    run_swarm("lft-figure-eight", overrides=["run.duration_s=15",
+                                             "start.poses=[[0, 0, 1.5708], [-0.5, -0.866, 1.9], [0.5, -0.866, 1.2]]"],
+              observe=observe)
+    late = [e for k, e in errs if k >= 10]
+    print(f"\nrelative heading error: max {max(e for _, e in errs):.4f} rad, after 1 s max {max(late):.4f}, "
+          f"median {np.median(late):.4f} rad")
+    assert len(errs) > 250                                             # both followers, every tick
+    assert max(late) < 0.03 and np.median(late) < 0.01
+    assert max(e for _, e in errs) < 0.1
 
 
 def test_heading_alignment_sign():
@@ -91,7 +119,7 @@ def test_heading_alignment_sign():
         p1, p2 = [(c * a - s * b, s * a + c * b) for a, b in ((-0.866, 0.5), (-0.866, -0.5))]
         poses = [[0, 0, psi], [p1[0], p1[1], 0.0], [p2[0], p2[1], 0.0]]
         apps = make()
-        frozen(apps, poses, 2, pose=[0])         # tick 0: bearings out, tick 1: psi (nobody moved)
+        still(apps, poses, 2)                    # tick 0: bearings out, tick 1: psi (nobody moved)
         f = apps[1]
         assert f.psi == pytest.approx(psi, abs=1e-3)
         # Only the kappa l (e(psi) - e_x) term is left: P's target is l ahead along the leader.
@@ -107,7 +135,7 @@ def test_formation_pulls_toward_the_slot():
         poses[1][0] += dx
         poses[1][1] += dy
         apps = make()
-        frozen(apps, poses, 2, pose=[0])
+        still(apps, poses, 2)
         ux, uy = apps[1].u                                             # body frame = world here
         assert ux * -dx + uy * -dy > 0.9 * math.hypot(ux, uy) * math.hypot(dx, dy)
 
@@ -125,9 +153,7 @@ def test_followers_never_read_the_pose():
             pass
 
     apps = make()
-    sim = Sim(apps, TRIANGLE, pose=[0])
-    for _ in range(3):
-        sim.step()
+    still(apps, TRIANGLE, 3)
     f = apps[1]
     obs = NoPose(tick=5, t_s=0.5, dt_s=0.1,
                  neighbours=[Neighbour(0, 1.0, 0.5), Neighbour(2, 1.0, -1.0)],
@@ -143,8 +169,7 @@ def wall_ring(k=36, dist=1.2, half_rad=0.8, pmax=3.0):
 
 def test_eta_and_slot_react_to_obstacles_not_robots():
     apps = make()
-    sim = Sim(apps, TRIANGLE, pose=[0])
-    sim.step()
+    still(apps, TRIANGLE, 1)
     f = apps[1]
     base = dict(dt_s=0.1, proximity_max_m=3.0,
                 neighbours=[Neighbour(0, 1.0, math.atan2(-0.5, 0.866)), Neighbour(2, 1.0, -math.pi / 2)])
@@ -219,22 +244,27 @@ def test_dwa_picks_a_collision_free_velocity():
     assert app2._choose(0.1, 0.2, [], 0.1) == pytest.approx((0.1, 0.2))
 
 
-def test_leader_drives_around_an_obstacle_on_its_path():
-    apps = [Lft(0, 1, {"waypoints": [[0, 0], [6, 0]], "loop": False}, GEO, random.Random(1))]
-    world = World(circles=[(3.0, 0.05, 0.3)])
-    sim = Sim(apps, [[0, 0, 0]], world, motors=True)
-    gaps = []
-    sim.run(25.0, lambda s: gaps.append(s.min_obstacle_gap()) or {})
-    assert sim.collisions == 0 and min(gaps) > 0.0
+ALONE = ["run.robots=1", "start.poses=[[0.0, 0.0, 0.0]]", "formation.shape=none", "formation.leader=-1"]
+
+
+def test_leader_keeps_clear_of_an_obstacle_on_its_path():
+    """A leader alone, a post (r 0.3 m) across its straight path: its DWA keeps it clear.
+    Measured: no contact, closest rim gap 0.048 m. It does not get round the post, though: it
+    stops at x = 2.56 m (the kinematic harness: 2.52 m), a DWA local minimum (docs/lft.md)."""
+    r = run_swarm("lft-obstacles", overrides=ALONE + [
+        'world.obstacles=[{type = "circle", center = [3.0, 0.05], radius = 0.3}]', "run.duration_s=25"])
+    gap = r.obstacle_gap()
+    print(f"\nleader alone at a post: closest gap {gap.min():.3f} m, end at x = {r.poses[-1, 0, 0]:.2f} m")
+    assert r.sim.collisions.total == 0 and gap.min() > 0.0
+    assert r.poses[:, 0, 0].max() > 2.0                               # it drove up to the post
 
 
 # ---------------------------------------------------------------------------- radio
 def test_payload_layout_and_size():
     apps = make(9, {"slot_min_sep_m": 0.0})     # eq. 11 cannot keep a 9-wedge's eq. 9 (docs)
-    sim = Sim(apps, [[-k * 0.7, 0.6 * (k % 3), 0.0] for k in range(9)], pose=[0])
-    sim.step()
-    assert max(sim.radio_sizes) <= 40
-    pay = apps[1].step(sim._obs[1]).radio
+    _, cmds = still(apps, [[-k * 0.7, 0.6 * (k % 3), 0.0] for k in range(9)], 1)
+    assert max(len(c.radio) for c in cmds) <= 40                      # the radio's frame
+    pay = cmds[1].radio
     tag, eta, sf, sl, v, w, psi, hops, cnt = struct.unpack_from("<BBhhhhhBB", pay)
     assert tag == 0x4C and cnt == 8 and len(pay) == 14 + 3 * 8
 
@@ -251,11 +281,10 @@ MALFORMED = [
 
 def test_malformed_payloads_are_ignored_whole():
     apps = make()
-    sim = Sim(apps, TRIANGLE, pose=[0])
-    sim.step()
+    obs, _ = still(apps, TRIANGLE, 1)
     f = apps[2]
     before = (list(f._rx_t), list(f._rx_slot))
-    obs = sim._obs[2]
+    obs = obs[2]
     obs.radio = list(MALFORMED)
     f.step(obs)
     assert (f._rx_t, f._rx_slot) == before
@@ -272,88 +301,116 @@ def test_random_payloads_never_crash(items):
 
 
 def test_malformed_traffic_does_not_change_a_run():
-    def run(inject):
-        apps = make(params={"waypoints": figure_eight(0, 0, 1.5)})
-        sim = Sim(apps, [[0, 0, math.pi / 2], [-0.5, -0.866, math.pi / 2], [0.5, -0.866, math.pi / 2]],
-                  pose=[0])
-        if inject:
-            sim.inject = lambda j, inbox: inbox.extend(MALFORMED)
-        sim.run(8.0)
-        return sim.pose.copy()
-    assert np.array_equal(run(False), run(True))
+    """lft-figure-eight for 8 s, every robot's radio inbox padded with MALFORMED from tick 1 on
+    (the apps' step wrapped): the trajectory is the same, bit for bit."""
+    seen = [0]
+
+    def junk(tick, sim, apps):
+        if tick == 0:
+            for a in apps:
+                def step(obs, step=a.step):
+                    obs.radio = [*obs.radio, *MALFORMED]
+                    seen[0] += 1
+                    return step(obs)
+                a.step = step
+    plain = run_swarm("lft-figure-eight", overrides=["run.duration_s=8"])
+    padded = run_swarm("lft-figure-eight", overrides=["run.duration_s=8"], observe=junk)
+    assert seen[0] == 3 * 79
+    assert np.array_equal(plain.poses, padded.poses)
 
 
 # ---------------------------------------------------------------------------- scenarios
-def fig8_run(params=None, laps=1.0, **kw):
-    r = 1.5
-    prm = {"waypoints": figure_eight(0.0, 0.0, r)}
-    prm.update(params or {})
-    apps = make(params=prm)
-    sim = Sim(apps, [[0, 0, math.pi / 2], [-0.5, -0.866, math.pi / 2], [0.5, -0.866, math.pi / 2]],
-              pose=[0], **kw)
-    tr = sim.run(laps * 4 * math.pi * r / 0.5,
-                 lambda s: {"ed": e_d(s.pose, np.array([a.slot for a in s.apps])), "eo": e_o(s.pose),
-                            "ea": float(np.mean([a.eta for a in s.apps[1:]]))})
-    return sim, tr
+def fig8(*overrides, observe=None):
+    """lft-figure-eight (S1-I) in process: (run, metrics, series)."""
+    r = run_swarm("lft-figure-eight", overrides=list(overrides), observe=observe)
+    m, series = r.metrics()
+    return r, m, series
+
+
+def test_slot_error_is_the_seeds_e_d():
+    """slot_error_mean (tools.metrics.slot_error_series) is eq. 13: followers only, against the
+    slots they hold (lft's psi_i(eta), from the telemetry), normalised by |b_D|."""
+    pts = np.array([[0.0, 0.0], [-0.866, 0.5], [-0.866, -0.5]])
+    poses = np.zeros((2, 3, 3))
+    poses[:, :, :2] = pts
+    poses[1, 1, 0] -= 0.3                                # follower 1 0.3 m behind its slot
+    e = mt.slot_error_series(poses, pts, leader=0)
+    b = math.hypot(0.866, 0.5)                           # leader-follower slot distance (~1 m)
+    d10, d12 = math.hypot(1.166, 0.5), math.hypot(0.3, 1.0)
+    want = 0.5 * (0.5 * (abs(d10 - b) + abs(d12 - 1)) + 0.5 * (0.0 + abs(d12 - 1)))
+    assert e[0] == pytest.approx(0.0, abs=1e-12) and e[1] == pytest.approx(want)
+    assert mt.slot_error_series(poses, pts, leader=0, b_d_m=2.0)[1] == pytest.approx(want / 2)
+    # Per-sample slots: follower 1's slot moved with it, nothing is wrong.
+    slots = np.array([pts, poses[1, :, :2]])
+    assert mt.slot_error_series(poses, slots, leader=0)[1] == pytest.approx(0.0, abs=1e-12)
 
 
 def test_lft_figure_eight():
-    """S1-I: 3 robots, 1 m triangle, leader 0.5 m/s on a figure eight (two 1.5 m circles)."""
-    sim, tr = fig8_run(motors=True)
-    ed, eo, ea = tr.col("ed").mean(), tr.col("eo").mean(), tr.col("ea").mean()
-    print(f"\nlft-figure-eight: E_D={ed:.3f} (seed 0.27) E_O={eo:.3f} E_A={ea:.3f} "
-          f"min pair {min(tr.min_pair_m):.3f} m, collisions {sim.collisions}")
-    assert sim.collisions == 0 and min(tr.min_pair_m) > 0.7
-    assert 0.2 < ed < 0.4                       # measured 0.289: the proportional law's lag
-    assert eo < 0.4                             # measured 0.321: a diff-drive heads where it goes
-    assert ea == 0.0
-    sim, tr = fig8_run({"feedforward": 1.0}, motors=True)
-    ed_ff, eo_ff = tr.col("ed").mean(), tr.col("eo").mean()
-    print(f"lft-figure-eight, feedforward 1: E_D={ed_ff:.3f} E_O={eo_ff:.3f} min pair "
-          f"{min(tr.min_pair_m):.3f} m, collisions {sim.collisions}")
-    assert sim.collisions == 0 and ed_ff < 0.08 and eo_ff < 0.25
+    """S1-I: 3 robots, 1 m triangle, leader 0.5 m/s on a figure eight (two 1.5 m circles), one
+    lap. Measured in process: slot error (the seed's E_D) 0.288 (seed 0.27; the kinematic
+    harness 0.289), our E_D 0.361, E_O 0.320, closest pair 0.909 m, no collision; feedforward 1:
+    slot error 0.032, E_O 0.182, closest pair 0.889 m."""
+    r, m, _ = fig8()
+    print(f"\nlft-figure-eight: slot error {m['slot_error_mean']:.3f} (seed 0.27) E_D {m['formation_error_mean']:.3f} "
+          f"E_O {m['orientation_error_mean']:.3f} E_A {m['obstacle_density_mean']:.3f} min pair "
+          f"{m['min_pair_distance_m']:.3f} m, collisions {m['collisions']}")
+    assert m["collisions"] == 0 and m["min_pair_distance_m"] > 0.8
+    assert abs(m["slot_error_mean"] - 0.27) < 0.1 * 0.27      # within 10 % of the seed: the proportional law's lag
+    assert m["orientation_error_mean"] < 0.4                  # a diff-drive heads where it goes
+    assert m["obstacle_density_mean"] == 0.0
+    r, m, _ = fig8("app.params.feedforward=1.0")
+    print(f"lft-figure-eight, feedforward 1: slot error {m['slot_error_mean']:.3f} E_O {m['orientation_error_mean']:.3f} "
+          f"min pair {m['min_pair_distance_m']:.3f} m, collisions {m['collisions']}")
+    assert m["collisions"] == 0 and m["slot_error_mean"] < 0.06 and m["orientation_error_mean"] < 0.25
 
 
 def test_lft_figure_eight_impaired_radio():
-    sim, tr = fig8_run(radio_delay_ticks=2, radio_loss=0.3, seed=3, rab_noise=(0.01, 0.01))
-    ed = tr.col("ed").mean()
-    print(f"\nlft-figure-eight, radio delay 2 ticks, 30 % loss, RAB noise 1 cm / 0.01 rad: E_D={ed:.3f} "
-          f"E_O={tr.col('eo').mean():.3f} min pair {min(tr.min_pair_m):.3f} m, collisions {sim.collisions}")
-    assert sim.collisions == 0 and ed < 0.4
+    """Radio 100 ms late (two ticks in all) and 30 % lost, RAB noise 1 cm / 0.01 rad. Measured:
+    slot error 0.288 (as unimpaired: the followers' law reads range and bearing; the radio only
+    carries headings and slots), closest pair 0.908 m, no collision."""
+    r, m, _ = fig8("faults.radio.delay_ms=100", "faults.radio.loss=0.3", "run.seed=3",
+                   "sensors.rab.range_noise_m=0.01", "sensors.rab.bearing_noise_rad=0.01")
+    print(f"\nlft-figure-eight, radio +100 ms, 30 % loss, RAB noise 1 cm / 0.01 rad: slot error "
+          f"{m['slot_error_mean']:.3f} E_O {m['orientation_error_mean']:.3f} min pair "
+          f"{m['min_pair_distance_m']:.3f} m, collisions {m['collisions']}; radio {m['messages']}")
+    assert m["messages"]["dropped"] > 0.2 * m["messages"]["sent"]        # the impairment was there
+    assert m["collisions"] == 0 and m["slot_error_mean"] < 0.35
 
 
-def passage_run(width, params=None, motors=True, t_s=45.0):
-    prm = {"waypoints": [[0, 0], [14, 0]], "loop": False}
-    prm.update(params or {})
-    apps = make(params=prm)
-    world = World().add_rect(5, width / 2, 6.5, 3).add_rect(5, -3, 6.5, -width / 2)
-    sim = Sim(apps, TRIANGLE, world, pose=[0], motors=motors)
-    tr = sim.run(t_s, lambda s: {"ed": e_d(s.pose, np.array([a.slot for a in s.apps])),
-                                 "ed0": e_d(s.pose, np.array(s.apps[1].slots0)),
-                                 "lat": max(abs(a.slot[1]) for a in s.apps[1:]),
-                                 "ea": float(np.mean([a.eta for a in s.apps[1:]])),
-                                 "gap": s.min_obstacle_gap()})
-    return sim, tr
+def passage_walls(width):
+    """The lft-obstacles passage (1.5 m long at x = 5 m) ``width`` m wide."""
+    h = width / 2
+    return (f'world.obstacles=[{{type = "polygon", points = [[5.0, {h}], [6.5, {h}], [6.5, 3.0], [5.0, 3.0]]}}, '
+            f'{{type = "polygon", points = [[5.0, -3.0], [6.5, -3.0], [6.5, -{h}], [5.0, -{h}]]}}]')
 
 
 @pytest.mark.parametrize("width", [0.8, 0.6])
 def test_lft_obstacles_passage(width):
-    """S1-II(C)-like: a 1.5 m long passage narrower than the 1.36 m wide formation."""
-    sim, tr = passage_run(width)
-    ed, ed0 = tr.col("ed"), tr.col("ed0")
-    print(f"\nlft-obstacles {width} m: E_D mean {ed.mean():.3f} peak {ed.max():.3f} at "
-          f"{tr.t_s[int(ed.argmax())]:.1f} s, final {ed[-1]:.3f}; shape error vs the triangle peak "
-          f"{ed0.max():.3f}; E_A {tr.col('ea').mean():.3f}; min gap {tr.col('gap').min():.3f} m; "
-          f"collisions {sim.collisions}")
-    assert sim.collisions == 0 and tr.col("gap").min() > 0.0
-    assert min(tr.col("lat")) < 0.05                      # both followers fell into the column
-    assert np.all(sim.pose[:, 0] > 10.0)                  # everybody through
-    assert ed.max() > 1.4 * np.median(ed[:100])           # E_D peaks at the passage...
-    assert ed[-1] < 0.02 and ed0[-1] < 0.02               # ...and recovers: triangle again
+    """S1-II(C)-like (lft-obstacles): a 1.5 m long passage narrower than the 1.36 m wide
+    formation. Measured in process (0.8 m / 0.6 m): slot error mean 0.249 / 0.251, peak 0.505 /
+    0.508 at 20 s (median of the first 10 s 0.331), final 0.003; lateral slot offset down to
+    0.026 m; closest rim gap 0.063 / 0.044 m; all past x = 10 m at 26 s; no collision."""
+    lat = []
+    r = run_swarm("lft-obstacles", overrides=[passage_walls(width)],
+                  observe=lambda tick, sim, apps: lat.append(max(abs(a.slot[1]) for a in apps[1:])))
+    m, series = r.metrics()
+    ed = series[SLOT_SERIES]                                   # against the transformed slots
+    ed0 = mt.slot_error_series(r.poses, r.apps[0].slots0, 0)    # against the triangle
+    gap = r.obstacle_gap()
+    print(f"\nlft-obstacles {width} m: slot error mean {ed.mean():.3f} peak {ed.max():.3f} at "
+          f"{r.t[int(ed.argmax())]:.1f} s, final {ed[-1]:.3f}; against the triangle peak {ed0.max():.3f}; "
+          f"E_A {m['obstacle_density_mean']:.3f}; min gap {gap.min():.3f} m; collisions {m['collisions']}")
+    assert m["collisions"] == 0 and gap.min() > 0.0
+    assert min(lat) < 0.05                                 # both followers fell into the column
+    assert np.all(r.poses[-1, :, 0] > 10.0)                # everybody through
+    assert ed.max() > 1.4 * np.median(ed[:100])            # E_D peaks at the passage...
+    assert ed[-1] < 0.02 and ed0[-1] < 0.02                # ...and recovers: triangle again
 
 
 def test_lft_passage_needs_the_transformation():
-    """Without LFT the followers stop at the wall (the seed: 'they would first stop')."""
-    sim, tr = passage_run(0.8, {"lft": False})
-    assert sim.collisions == 0
-    assert np.all(sim.pose[1:, 0] < 5.0)
+    """Without LFT the followers stop at the wall (the seed: 'they would first stop'). Measured:
+    the followers end at x = 4.19 and 3.93 m (at most 4.87 m), no collision."""
+    r = run_swarm("lft-obstacles", overrides=["app.params.lft=false"])
+    assert r.sim.collisions.total == 0
+    assert r.poses[-1, 0, 0] > 10.0                         # the leader went through
+    assert np.all(r.poses[:, 1:, 0] < 5.0)

@@ -23,6 +23,7 @@ from firmware_py.app import Geometry, get_app
 from firmware_py.runtime import Runtime
 from hostsim.host import Host, HostResult
 from hostsim.transport import HostTransport
+from hostsim.world import _point_segment_dist2
 
 from . import metrics as mt
 from . import results
@@ -146,6 +147,25 @@ class SwarmRun:
         d = np.linalg.norm(xy[:, :, None, :] - xy[:, None, :, :], axis=-1)
         d[:, np.arange(self.sc.run.robots), np.arange(self.sc.run.robots)] = np.inf
         return d.min(axis=(1, 2))
+
+
+    def obstacle_gap(self) -> np.ndarray:
+        """(T,) the smallest distance from a robot's rim to an obstacle (circles, polygon edges;
+        moving ones where they were) at each sample; inf without obstacles. Not the arena walls."""
+        world = self.sim.world
+        xy = self.poses[..., :2]
+        best = np.full(len(self.t), np.inf)
+        for k, ob in enumerate(world.obstacles):
+            p = xy - np.array([world.offsets(tk)[k] for tk in self.t])[:, None, :] if world.moving[k] else xy
+            if hasattr(ob, "radius"):
+                d = np.linalg.norm(p - np.asarray(ob.center, dtype=float), axis=-1) - ob.radius
+            else:
+                a = np.asarray(ob.points, dtype=float)
+                b = np.roll(a, -1, axis=0)
+                d = np.sqrt(_point_segment_dist2(p[..., None, 0], p[..., None, 1], a[:, 0], a[:, 1],
+                                                 b[:, 0], b[:, 1]).min(axis=-1))
+            best = np.minimum(best, d.min(axis=1))
+        return best - self.sc.robot.body_radius_m
 
 
 def run_swarm(scenario: str | Scenario, cli: Mapping[str, object] | None = None, overrides: Sequence[str] = (), *,
