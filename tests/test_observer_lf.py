@@ -1,4 +1,6 @@
-"""observer-lf (seed 003): unit tests and the observer-leader scenario in tests/lf_harness.py."""
+"""observer-lf (seed 003): unit tests of the law on fixed inputs, and the observer-leader scenario
+in process (tools.inprocess.run_swarm: hostsim's motors, bodies, sensing, localisation noise and
+radio, the firmware runtime)."""
 from __future__ import annotations
 
 import math
@@ -13,16 +15,18 @@ from hypothesis import strategies as st
 from firmware_py.app import APPS, Geometry, Neighbour, Observation
 from firmware_py.apps.observer_lf import ObserverLf, apf_coefficient, omega_factor
 
-from lf_harness import Sim, World, rng_for, wrap
+from tools.inprocess import run_swarm
 
 GEO = Geometry()
 CHAIN = {"graph_edges": [[1, 2], [1, 3], [2, 4]], "pinned": [1]}     # only 1 hears the leader
-LOOP = [[0, 0], [8, 0], [8, 5], [0, 5]]
-OBSTACLES = [(4.0, 1.35, 0.3), (6.0, -0.85, 0.25)]                  # across followers' paths
+
+
+def wrap(a: float) -> float:
+    return math.remainder(a, 2.0 * math.pi)
 
 
 def make(n, params):
-    return [ObserverLf(i, n, dict(params), GEO, rng_for(3, i)) for i in range(n)]
+    return [ObserverLf(i, n, dict(params), GEO, random.Random(3000 + i)) for i in range(n)]
 
 
 def start_poses(apps, jitter=True):
@@ -31,19 +35,37 @@ def start_poses(apps, jitter=True):
             for i, o in enumerate(offs)]
 
 
-def est_error(sim) -> float:
-    """Largest |(x^, y^) - (x_L, y_L)| over the followers with a valid estimate."""
-    lx, ly = sim.pose[0, :2]
-    errs = [math.hypot(a.est[0] - lx, a.est[1] - ly) for a in sim.apps[1:] if a.valid]
-    return max(errs) if errs else math.nan
+def still(apps, poses, ticks, beams=36, prox_max_m=3.0):
+    """Step every app ``ticks`` times on fixed poses (synthetic inputs, nobody moves): exact
+    range, bearing and localisation, a clear proximity ring, each tick's broadcasts delivered at
+    the next. Returns the last tick's observations and commands."""
+    p = np.asarray(poses, dtype=float)
+    inbox: list[list] = [[] for _ in apps]
+    for k in range(ticks):
+        obs, cmds = [], []
+        for i, app in enumerate(apps):
+            nbs = [Neighbour(j, math.hypot(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]),
+                             wrap(math.atan2(p[j, 1] - p[i, 1], p[j, 0] - p[i, 0]) - p[i, 2]))
+                   for j in range(len(apps)) if j != i]
+            o = Observation(tick=k, t_s=0.1 * k, dt_s=0.1, neighbours=nbs, proximity_m=[prox_max_m] * beams,
+                            proximity_max_m=prox_max_m, radio=inbox[i], pose=tuple(p[i]))
+            obs.append(o)
+            cmds.append(app.step(o))
+        inbox = [[(j, c.radio) for j, c in enumerate(cmds) if j != i and c.radio is not None]
+                 for i in range(len(apps))]
+    return obs, cmds
 
 
-def formation_error(sim) -> float:
-    """Mean over followers of |p_i - (p_L + delta_i)| (world-frame offsets)."""
-    p = sim.pose
-    offs = sim.apps[0].offsets
-    return float(np.mean([math.hypot(p[i, 0] - p[0, 0] - offs[i][0], p[i, 1] - p[0, 1] - offs[i][1])
-                          for i in range(1, len(p))]))
+def errors(tick, sim, apps, rows):
+    """An observer: per tick, the largest |(x^, y^) - (x_L, y_L)| over the followers with a valid
+    estimate (NaN if none) and the mean over followers of |p_i - (p_L + delta_i)| (world-frame
+    offsets), on the poses the robots sensed."""
+    p = sim.poses
+    lx, ly = p[0, :2]
+    est = [math.hypot(a.est[0] - lx, a.est[1] - ly) for a in apps[1:] if a.valid]
+    offs = apps[0].offsets
+    form = np.mean([math.hypot(p[i, 0] - lx - offs[i][0], p[i, 1] - ly - offs[i][1]) for i in range(1, len(p))])
+    rows.append((max(est) if est else math.nan, float(form)))
 
 
 # ---------------------------------------------------------------------------- units
@@ -136,15 +158,21 @@ def test_obstacle_clusters_one_object_per_wall():
 # ---------------------------------------------------------------------------- observers
 @pytest.mark.parametrize("init", ["own", "first"])
 def test_observer_converges_for_a_static_leader(init):
-    """A leader standing still, 4 followers on a tree graph, one pinned; estimates start at
-    the followers' own poses ("own") and must reach the leader's state."""
-    prm = dict(CHAIN, observer_init=init)
-    apps = make(5, prm)
-    poses = start_poses(apps)
-    poses[0][2] = 0.7
-    sim = Sim(apps, poses, World())
-    sim.run(20.0)
-    lx, ly, lth = sim.pose[0]
+    """A leader standing still (heading 0.7 rad), 4 followers on a tree graph, one pinned,
+    localisation noise 1 cm / 0.01 rad (observer-leader without waypoints or obstacles, 20 s);
+    estimates start at the followers' own poses ("own") and must reach the leader's state.
+    Measured: position error at most 0.0038 m, heading 0.0031 rad, velocities 0; the followers'
+    along-track and heading errors at most 0.0124 m and 0.0086 rad."""
+    last = {}
+
+    def observe(tick, sim, apps):
+        last["pose"] = sim.poses[0].copy()
+    r = run_swarm("observer-leader", overrides=[
+        "app.params.waypoints=[]", "world.obstacles=[]", "run.duration_s=20", f"app.params.observer_init={init}",
+        "start.poses=[[0.0, 0.0, 0.7], [-1.166, 0.7, 0.0], [-1.166, -0.5, 0.0], [-2.0321, 1.2, 0.0], [-2.0321, -1.0, 0.0]]"],
+        observe=observe)
+    apps = r.apps
+    lx, ly, lth = last["pose"]
     for a in apps[1:]:
         assert a.valid
         assert math.hypot(a.est[0] - lx, a.est[1] - ly) < 0.01
@@ -155,24 +183,30 @@ def test_observer_converges_for_a_static_leader(init):
     # the followers just align with the leader and close the error along their heading.
     for a in apps[1:]:
         assert abs(a.error[0]) < 0.02 and abs(a.error[2]) < 0.02
+    assert max(abs(a.error[1]) for a in apps[1:]) > 0.05                # (the lateral error is left)
+    assert r.sim.collisions.total == 0
 
 
 def test_unpinned_follower_without_neighbours_waits():
-    apps = make(3, {"graph_edges": [[1, 2]], "pinned": [1]})
-    sim = Sim(apps, start_poses(apps), World(), radio_range_m=0.0)    # no radio at all
-    sim.run(2.0)
-    assert not apps[1].valid and not apps[2].valid
-    assert np.allclose(sim.pose, np.array(start_poses(apps)))
+    """3 robots, no radio at all (every message lost): nobody has an estimate, nobody moves."""
+    r = run_swarm("observer-leader", overrides=[
+        "run.robots=3", "app.params.graph_edges=[[1, 2]]", "app.params.pinned=[1]", "faults.radio.loss=1.0",
+        "app.params.waypoints=[]", "world.obstacles=[]", "run.duration_s=2",
+        "start.poses=[[0.0, 0.0, 0.0], [-1.166, 0.7, 0.0], [-1.166, -0.5, 0.0]]",
+        "formation.points=[[0, 0], [-0.866, 0.5], [-0.866, -0.5]]"])
+    assert not r.apps[1].valid and not r.apps[2].valid
+    assert r.metrics()[0]["messages"]["delivered"] == 0
+    assert np.allclose(r.poses[-1], r.poses[0])
 
 
 # ---------------------------------------------------------------------------- radio
 def test_payload_layout():
     apps = make(3, {})
-    sim = Sim(apps, start_poses(apps), World())
-    sim.step()
-    assert set(sim.radio_sizes) == {20}
-    tag, flags, x, y, th, v, w, t_ms = struct.unpack("<BBffhhhI", apps[0].step(sim._obs[0]).radio)
-    assert tag == 0x4F and flags & 1 and x == pytest.approx(sim.pose[0, 0], abs=1e-6)
+    poses = start_poses(apps)
+    _, cmds = still(apps, poses, 1)
+    assert {len(c.radio) for c in cmds} == {20}
+    tag, flags, x, y, th, v, w, t_ms = struct.unpack("<BBffhhhI", cmds[0].radio)
+    assert tag == 0x4F and flags & 1 and x == pytest.approx(poses[0][0], abs=1e-6)
 
 
 MALFORMED = [
@@ -189,11 +223,10 @@ MALFORMED = [
 
 def test_malformed_payloads_are_ignored():
     apps = make(3, {})
-    sim = Sim(apps, start_poses(apps), World())
-    sim.step()
+    obs, _ = still(apps, start_poses(apps), 1)
     f = apps[1]
     before = (list(f._rx_t), list(f._rx))
-    obs = sim._obs[1]
+    obs = obs[1]
     obs.radio = list(MALFORMED)
     f.step(obs)
     assert (f._rx_t, f._rx) == before
@@ -211,40 +244,42 @@ def test_random_payloads_never_crash(items):
 
 
 # ---------------------------------------------------------------------------- scenario
-def observer_run(params, obstacles=OBSTACLES, t_s=80.0, **kw):
-    prm = dict(CHAIN, waypoints=LOOP, loop=True)
-    prm.update(params)
-    apps = make(5, prm)
-    sim = Sim(apps, start_poses(apps), World(circles=list(obstacles)), **kw)
-    tr = sim.run(t_s, lambda s: {"est": est_error(s), "form": formation_error(s),
-                                 "gap": s.min_obstacle_gap()})
-    return sim, tr
+def observer_run(*overrides):
+    """observer-leader in process: the run, the estimation error and formation error series
+    (see ``errors``), the rim-to-obstacle gap series."""
+    rows = []
+    r = run_swarm("observer-leader", overrides=list(overrides), observe=lambda *a: errors(*a, rows))
+    return r, np.array([x[0] for x in rows]), np.array([x[1] for x in rows]), r.obstacle_gap()
 
 
 @pytest.mark.slow
 def test_observer_leader_static_vs_dynamic_gain():
-    """Leader + 4 followers on a tree graph (only follower 1 pinned) around a 8 x 5 m loop
-    at 0.3 m/s, two obstacles across two followers' paths."""
-    out = {}
-    for name, dyn in (("dynamic", True), ("static", False)):
-        sim, tr = observer_run({"dynamic_gain": dyn}, motors=True)
-        est, form, gap = tr.col("est"), tr.col("form"), tr.col("gap")
-        out[name] = (sim.collisions, gap.min(), min(tr.min_pair_m), form.mean(), form.max(),
-                     np.nanmean(est[100:]), est[-1])
-        print(f"\nobserver-leader, {name} gain: collisions {sim.collisions}, min obstacle gap "
-              f"{gap.min():.3f} m, min pair {min(tr.min_pair_m):.3f} m, formation error mean "
-              f"{form.mean():.3f} max {form.max():.3f} third leg {form[550:680].mean():.3f} m, "
-              f"estimation error mean {np.nanmean(est[100:]):.3f} final {est[-1]:.4f} m")
-        assert sim.collisions == 0 and gap.min() > 0.0 and min(tr.min_pair_m) > 0.4
+    """Leader + 4 followers on a tree graph (only follower 1 pinned) around a 8 x 5 m loop at
+    0.3 m/s, two obstacles across two followers' paths (80 s). Measured in process, dynamic /
+    static gain: no collision, closest obstacle gap 0.144 / 0.168 m, closest pair 0.599 / 0.624 m,
+    formation error mean 0.178 / 0.181 m, on the third leg 0.061 m, estimation error after 10 s
+    mean 0.051 m, final 0.032 m (the kinematic harness: 0.016 m: here the leader's localisation
+    is noisy and the wheels lag)."""
+    for name, dyn in (("dynamic", "true"), ("static", "false")):
+        r, est, form, gap = observer_run(f"app.params.dynamic_gain={dyn}")
+        pair = r.min_pair_m().min()
+        print(f"\nobserver-leader, {name} gain: collisions {r.sim.collisions.total}, min obstacle gap "
+              f"{gap.min():.3f} m, min pair {pair:.3f} m, formation error mean {form.mean():.3f} max "
+              f"{form.max():.3f} third leg {form[550:680].mean():.3f} m, estimation error mean "
+              f"{np.nanmean(est[100:]):.3f} final {est[-1]:.4f} m")
+        assert r.sim.collisions.total == 0 and gap.min() > 0.0 and pair > 0.4
         assert est[-1] < 0.05                            # on the last straight: converged
         assert np.nanmean(est[100:]) < 0.1               # corners cost a few cm
         assert form[550:680].mean() < 0.1                # in formation again on the third leg
-    assert out["dynamic"][0] == out["static"][0] == 0
 
 
 def test_observer_leader_impaired_radio():
-    sim, tr = observer_run({}, radio_delay_ticks=2, radio_loss=0.2, seed=5)
-    est = tr.col("est")
-    print(f"\nobserver-leader, radio delay 2 ticks and 20 % loss: estimation error mean "
-          f"{np.nanmean(est[100:]):.3f} m, collisions {sim.collisions}")
-    assert sim.collisions == 0 and np.nanmean(est[100:]) < 0.15
+    """Radio 100 ms late (two ticks in all) and 20 % lost. Measured: estimation error after 10 s
+    mean 0.060 m (0.051 unimpaired), final 0.046 m, no collision."""
+    r, est, form, gap = observer_run("faults.radio.delay_ms=100", "faults.radio.loss=0.2", "run.seed=5")
+    m, _ = r.metrics()
+    print(f"\nobserver-leader, radio +100 ms and 20 % loss: estimation error mean "
+          f"{np.nanmean(est[100:]):.3f} m, collisions {m['collisions']}, radio {m['messages']}")
+    assert m["messages"]["dropped"] > 0.1 * m["messages"]["sent"]          # the impairment was there
+    assert m["collisions"] == 0 and np.nanmean(est[100:]) < 0.1
+    assert m["estimation_error_final"] < 0.1            # the launcher's figure agrees
