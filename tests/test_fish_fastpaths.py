@@ -17,8 +17,6 @@ from firmware_py.app import Command, Geometry, Neighbour, Observation, reverse_g
 from firmware_py.apps.fish_school import (MODE_LOST, MODE_MAINTENANCE, MODE_PARTITION, MODE_UNIFICATION,
                                           _SLIDE_PASSES, _TINY, _TWO_PI, FishSchool, _dist, _Pt)
 
-import fish_harness as H
-
 def ref_second(s1: _Pt, pts: list[_Pt]) -> _Pt | None:
     """s2 = argmin_j |p_s1 - p_j| + |p_j - p_i| over pts other than s1 (first in pts on a tie)."""
     best = None
@@ -351,7 +349,7 @@ def observation(draw, beams, prox_max):
         prox[draw(st.integers(0, beams - 1))] = draw(st.sampled_from([math.nan, -math.inf]))
     goals = draw(st.lists(st.tuples(st.floats(0.1, 12.0), st.floats(-4.0, 4.0)), max_size=2))
     wheels = (draw(st.floats(-12.0, 12.0)), draw(st.floats(-12.0, 12.0)))
-    return H.FishObservation(dt_s=0.1, neighbours=[Neighbour(-1, r, a) for r, a in draw(readings())],
+    return Observation(dt_s=0.1, neighbours=[Neighbour(-1, r, a) for r, a in draw(readings())],
                              proximity_m=prox, proximity_max_m=prox_max, goals=goals, wheel_vel_rad_s=wheels)
 
 

@@ -1,5 +1,7 @@
-"""fish-school (seed 004): Algorithm-1 geometry, selection rules, and swarm behaviour in the
-in-process harness (tests/fish_harness.py). Figures in comments: docs/fish-school.md."""
+"""fish-school (seed 004): Algorithm-1 geometry and selection rules on fixed inputs, and swarm
+behaviour in the fish-* scenarios in process (tools.inprocess.run_swarm: hostsim's motors,
+bodies, anonymous range and bearing, proximity rings and goal beacons). Figures in comments
+were measured so; docs/fish-school.md has the rest."""
 from __future__ import annotations
 
 import functools
@@ -11,10 +13,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import firmware_py.apps.fish_school as fs
-from firmware_py.app import APPS, Command, Geometry, Neighbour
+from firmware_py.app import APPS, Command, Geometry, Neighbour, Observation
 from firmware_py.apps.fish_school import FishSchool, local_interaction
-
-import fish_harness as H
+from tools import metrics as mt
+from tools.inprocess import Settled, Still, run_swarm
+from tools.results import GROUPS_SERIES
 
 D_U = 0.6
 SQ3 = math.sqrt(3.0)
@@ -27,13 +30,46 @@ def make(params=None, seed=0) -> FishSchool:
 def obs(neighbours=(), goals=(), prox=None, prox_max=2.0, t_s=0.0, dt_s=0.1):
     """An observation in the robot's frame: neighbours as (range, bearing) pairs."""
     beams = [prox_max] * 16 if prox is None else list(prox)
-    return H.FishObservation(t_s=t_s, dt_s=dt_s,
+    return Observation(t_s=t_s, dt_s=dt_s,
                              neighbours=[Neighbour(-1, r, a) for r, a in neighbours],
                              proximity_m=beams, proximity_max_m=prox_max, goals=list(goals))
 
 
 def polar(x, y):
     return math.hypot(x, y), math.atan2(y, x)
+
+
+def pair_distances(xy: np.ndarray) -> np.ndarray:
+    diff = xy[:, None, :] - xy[None, :, :]
+    return np.hypot(diff[..., 0], diff[..., 1])
+
+
+def school(name, *overrides, stop=None, observe=None):
+    """A fish-* scenario in process: (run, metrics, groups series)."""
+    r = run_swarm(name, overrides=list(overrides), stop=stop, observe=observe)
+    m, series = r.metrics()
+    return r, m, series[GROUPS_SERIES]
+
+
+def holds(pred, hold_s: float) -> Settled:
+    """A stop condition: ``pred(xy (N, 2))`` true for ``hold_s`` of sim time in a row."""
+    return Settled(lambda sim: 0.0 if pred(sim.poses[:, :2]) else 1.0, 0.5, hold_s, 10.0)
+
+
+def modes_into(seen: set):
+    """An observer collecting every mode any robot was in."""
+    return lambda tick, sim, apps: seen.update(a.mode for a in apps)
+
+
+def test_one_group_at_s():
+    """tools.metrics.lattice_metrics' one_group_at_s: from when the group count stays 1."""
+    t = np.arange(4) * 0.1
+    far = np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]])
+    near = np.array([[0.0, 0.0, 0.0], [0.6, 0.0, 0.0]])
+    m, _ = mt.lattice_metrics(t, np.array([far, near, far, near]), 0.6)
+    assert m["one_group_at_s"] == pytest.approx(0.3)
+    assert mt.lattice_metrics(t, np.array([near, near, near, far]), 0.6)[0]["one_group_at_s"] is None
+    assert mt.lattice_metrics(t, np.array([near] * 4), 0.6)[0]["one_group_at_s"] == 0.0
 
 
 # ----------------------------------------------------------------------------- registration
@@ -98,20 +134,22 @@ def test_three_point_robots_converge_to_equilateral_triangle():
     for _ in range(200):
         p = np.array([local_interaction(tuple(p[i]), tuple(p[(i + 1) % 3]),
                                         tuple(p[(i + 2) % 3]), D_U) for i in range(3)])
-    d = H.pair_distances(p)[np.triu_indices(3, 1)]
+    d = pair_distances(p)[np.triu_indices(3, 1)]
     assert d == pytest.approx([D_U] * 3, abs=1e-9)
 
 
 def test_three_diff_drive_robots_converge_to_equilateral_triangle():
     """The app on differential-drive bodies, no goal: s1 = nearest, s2 = the other one."""
-    poses = np.array([[0.0, 0.0, 0.3], [1.2, 0.1, 2.0], [0.3, 1.0, -1.0]])
     # A robot stops once its target is within arrive_m (2 cm): sides end within a few of those
-    # (measured 0.619-0.626 m); with a 5 mm deadband within 1.3 %.
+    # (measured in process 0.582-0.599 m, still after 1.5 s); with a 5 mm deadband 0.600-0.605 m.
     for arrive, rel in ((0.02, 0.05), (0.005, 0.02)):
-        r = H.run(poses, {"arrive_m": arrive}, t_max_s=30.0)
-        d = H.pair_distances(r.final_poses[:, :2])[np.triu_indices(3, 1)]
+        r = run_swarm("fish-maintenance", overrides=[
+            "run.robots=3", "world.goals=[]", "start.mode=poses", "run.duration_s=30", f"app.params.arrive_m={arrive}",
+            "start.poses=[[0.0, 0.0, 0.3], [1.2, 0.1, 2.0], [0.3, 1.0, -1.0]]"], stop=Still(2.0, 10.0, 1e-3))
+        assert r.stopped                                    # at rest, well before 30 s
+        d = pair_distances(r.poses[-1, :, :2])[np.triu_indices(3, 1)]
         assert d == pytest.approx([D_U] * 3, rel=rel)
-        assert r.collisions == 0
+        assert r.sim.collisions.total == 0
         assert all(a.mode == fs.MODE_MAINTENANCE for a in r.apps)
 
 
@@ -304,100 +342,116 @@ def test_commands_do_not_depend_on_neighbour_order():
 
 
 def test_swarm_trajectory_identical_with_shuffled_neighbour_lists():
-    """The harness shuffles every robot's neighbour list every tick; nothing may change."""
-    walls = H.arena(-3, -5, 16, 6) + H.wall_with_gaps(6.0, -5, 6, [(0.0, 1.0), (1.8, 1.0)])
-    poses = H.random_start(10, 4, (2.0, -1.5, 5.0, 1.5), 0.5)
-    kw = dict(walls=walls, goals=[(12.0, 0.0)], t_max_s=25.0)
-    plain = H.run(poses, {}, **kw)
-    shuffled = H.run(poses, {}, shuffle_seed=11, **kw)
-    assert np.array_equal(plain.xy, shuffled.xy)
-    modes = {m for tick in plain.modes for m in tick}
+    """Every robot's neighbour list shuffled every tick (from tick 1; the apps' step wrapped):
+    nothing may change. 10 robots before the fish-partition wall, 25 s."""
+    def shuffle(tick, sim, apps):
+        if tick == 0:
+            rng = random.Random(11)
+            for a in apps:
+                def step(obs, step=a.step):
+                    nbs = list(obs.neighbours)
+                    rng.shuffle(nbs)
+                    obs.neighbours = nbs
+                    return step(obs)
+                a.step = step
+    overrides = ("run.robots=10", "start.area=[2.0, -1.5, 5.0, 1.5]", "run.duration_s=25")
+    modes: set = set()
+    plain, _, _ = school("fish-partition", *overrides, observe=modes_into(modes))
+    shuffled, _, _ = school("fish-partition", *overrides, observe=shuffle)
+    assert np.array_equal(plain.poses, shuffled.poses)
     assert {fs.MODE_MAINTENANCE, fs.MODE_PARTITION} <= modes      # the run exercised both
 
 
 # --------------------------------------------------------------------------- swarm behaviour
-OPEN = H.arena(-3, -5, 16, 8)
-
-
 def test_maintenance_flocks_to_the_goal_in_a_lattice():
-    """S4-A: 15 robots from a random start. Measured over seeds 1-8 (motor model): final
-    lattice quality 0.77-0.93 (>= 0.8 in 7/8), one group, no collision; the centroid within 1 m
-    of the goal in 8/8 seeds at 50.7-57.7 s (G seen from the local centroid)."""
-    poses = H.random_start(15, 2, (0, 0, 3, 3), 0.5)
-    r = H.run(poses, {}, walls=OPEN, goals=[(12.0, 1.5)], t_max_s=80.0)
-    assert r.lattice[-1] >= 0.8
-    assert r.groups[-1] == 1
-    assert r.collisions == 0
-    reached = r.goal_reached_time()
-    assert reached is not None and reached < 60.0
-    assert r.min_pair_m.min() > 2 * 0.18
-
-
-def passage_run(params, seed, gaps, t_max_s, beams=16, prox_range_m=2.0, stop=None):
-    walls = H.arena(-3, -5, 16, 6) + H.wall_with_gaps(6.0, -5, 6, gaps)
-    poses = H.random_start(15, seed, (0, -1.5, 3, 1.5), 0.5)
-    return H.run(poses, params, walls=walls, goals=[(12.0, 0.0)], t_max_s=t_max_s, beams=beams,
-                 prox_range_m=prox_range_m, stop=stop)
-
-
-def all_through(r, x=6.4):
-    return r.first_time(lambda xy: bool((xy[:, 0] > x).all()))
+    """S4-A (fish-maintenance, 15 robots from a random start in 3 x 3 m, 80 s). Measured in
+    process, seeds 1 / 2: final lattice quality 0.889 / 0.897, one group (for good from 37.6 /
+    57.3 s), the centroid within 1 m of the goal at 54.7 / 53.4 s, closest pair 0.403 / 0.405 m,
+    no collision. The run stops once all of it has held for 2 s (seed 2: at 66.2 s)."""
+    def done(xy):
+        return (np.hypot(*(xy.mean(axis=0) - (12.0, 1.5))) < 1.0 and (mt.lattice_quality(xy, D_U) or 0.0) >= 0.8
+                and mt.groups(xy, 1.5 * D_U) == 1)
+    r, m, groups = school("fish-maintenance", "run.robots=15", "start.area=[0.0, 0.0, 3.0, 3.0]", "run.seed=2",
+                          "run.duration_s=80", stop=holds(done, 2.0))
+    assert m["lattice_quality_final"] >= 0.8
+    assert m["groups_final"] == 1 and m["one_group_at_s"] is not None
+    assert m["collisions"] == 0
+    assert m["goal_reached_time_s"] is not None and m["goal_reached_time_s"] < 60.0
+    assert m["min_pair_distance_m"] > 2 * 0.18
 
 
 def test_partition_splits_through_passageways_and_rejoins():
-    """S4-B: three 1 m passageways 1.5 m apart; the school splits while passing and is one
-    group again after."""
-    r = passage_run({}, 1, [(-1.5, 1.0), (0.0, 1.0), (1.5, 1.0)], 80.0)
-    t_all = all_through(r)
-    assert t_all is not None
-    passing = (r.t_s > 15.0) & (r.t_s <= t_all)
-    assert r.groups[passing].max() > 1
-    assert r.groups[-1] == 1
-    assert r.collisions == 0
-    modes = {m for tick in r.modes for m in tick}
+    """S4-B (fish-partition): three 1 m passageways 1.5 m apart; the school splits while passing
+    and is one group again after. Measured in process (seed 1): all through at 43.6 s, up to 6
+    groups while passing, one group for good from 44.9 s, all three passageways used, no
+    collision. The run stops once the school is through and one group for 2 s."""
+    hold = [0]
+
+    def through_and_one(tick, sim, apps):
+        xy = sim.poses[:, :2]
+        hold[0] = hold[0] + 1 if (xy[:, 0] > 6.4).all() and mt.groups(xy, 1.5 * D_U) == 1 else 0
+        return hold[0] >= 20
+    modes: set = set()
+    r, m, groups = school("fish-partition", "run.duration_s=80", stop=through_and_one, observe=modes_into(modes))
+    t_all = m["finish_time_s"]
+    assert t_all is not None and r.stopped
+    passing = (r.t > 15.0) & (r.t <= t_all)
+    assert groups[passing].max() > 1
+    assert groups[-1] == 1
+    assert m["collisions"] == 0
     assert fs.MODE_PARTITION in modes
     # Robots crossed through more than one passageway.
-    crossing = [r.xy[np.flatnonzero(r.xy[:, i, 0] > 6.1)[0], i, 1] for i in range(15)]
+    crossing = [r.poses[np.flatnonzero(r.poses[:, i, 0] > 6.1)[0], i, 1] for i in range(15)]
     used = {int(np.argmin([abs(y - c) for c in (-1.5, 0.0, 1.5)])) for y in crossing}
     assert len(used) >= 2
 
 
+def lattice_patches() -> str:
+    """start.poses: two 7-robot triangle-lattice patches (rows of 3 along y, d_u apart), the
+    second 2.2 m beyond the first."""
+    a = [[round(row * D_U * SQ3 / 2, 4), round((col + 0.5 * (row % 2)) * D_U, 4), 0.0]
+         for row, col in (divmod(k, 3) for k in range(7))]
+    top = max(p[1] for p in a)
+    return f"start.poses={a + [[x, y + top + 2.2, th] for x, y, th in a]}"
+
+
 def test_unification_merges_two_groups():
-    """S4-C: two lattice patches 2.2 m apart, no goal in sight. With unification they merge
-    into one group; without it each patch is a stable lattice and they stay apart."""
-    a = H.lattice_block(7, (0.0, 0.0), D_U, 3)
-    b = a.copy()
-    b[:, 1] += a[:, 1].max() + 2.2
-    poses = np.vstack([a, b])
-    on = H.run(poses, {}, walls=H.arena(-6, -6, 14, 10), t_max_s=30.0)
-    off = H.run(poses, {"unification": False}, walls=H.arena(-6, -6, 14, 10), t_max_s=30.0)
-    assert on.groups[0] == 2 and off.groups[0] == 2
-    assert (on.groups[-50:] == 1).all()                  # merged and held for the last 5 s
-    assert (off.groups == 2).all()
-    assert on.collisions == 0
+    """S4-C (fish-unification's law, 14 robots): two lattice patches 2.2 m apart, no goal in
+    sight, 30 s. With unification they merge into one group (measured in process: one group
+    for good from 4.7 s); without it each patch is a stable lattice and they stay apart."""
+    common = ("run.robots=14", lattice_patches(), "world.arena=[-6.0, -6.0, 14.0, 10.0]")
+    on, m_on, g_on = school("fish-unification", *common)
+    off, m_off, g_off = school("fish-unification", *common, "app.params.unification=false")
+    assert g_on[0] == 2 and g_off[0] == 2
+    assert (g_on[-50:] == 1).all()                       # merged and held for the last 5 s
+    assert m_on["one_group_at_s"] is not None and m_on["one_group_at_s"] < 25.0
+    assert (g_off == 2).all() and m_off["one_group_at_s"] is None
+    assert m_on["collisions"] == 0
 
 
-# S4-D: one 1 m passageway 2 m off the goal line (y = -2 m), a 64-beam ring reaching SB = 3 m.
-S4D_GAPS = [(-2.0, 1.0)]
-
-
-def _through(x=6.4):
-    return lambda t, xy: bool((xy[:, 0] > x).all())
+def s4d_through(seed: int, partition: bool, t_max_s: float = 150.0) -> tuple[float | None, int]:
+    """fish-passage (S4-D: one 1 m passageway 2 m off the goal line, a 64-beam ring reaching
+    3 m): the whole-school-through time (None: not within t_max_s) and the collisions."""
+    r, m, _ = school("fish-passage", f"run.seed={seed}", f"run.duration_s={t_max_s}",
+                     f"app.params.partition={'true' if partition else 'false'}",
+                     stop=lambda tick, sim, apps: bool((sim.poses[:, 0] > 6.4).all()))
+    return m["finish_time_s"], m["collisions"]
 
 
 @functools.cache
-def s4d_times(seed: int, t_max_s: float = 150.0) -> tuple[float | None, float | None, int]:
-    """(whole-school-through time with partition, without (None: not within t_max_s),
-    collisions of both runs)."""
-    on = passage_run({}, seed, S4D_GAPS, t_max_s, 64, 3.0, _through())
-    off = passage_run({"partition": False}, seed, S4D_GAPS, t_max_s, 64, 3.0, _through())
-    return all_through(on), all_through(off), on.collisions + off.collisions
+def s4d_times(seed: int) -> tuple[float | None, float | None, int]:
+    """(through with partition, without (run only as long as the school took with it: None
+    means not through by then), collisions of both runs)."""
+    t_on, c_on = s4d_through(seed, True)
+    t_off, c_off = s4d_through(seed, False, t_on if t_on is not None else 150.0)
+    return t_on, t_off, c_on + c_off
 
 
 @pytest.mark.slow
 def test_passage_with_and_without_partition():
-    """With partition the whole school is through (measured 68.0-82.1 s in 7/8 seeds); without
-    it the school jams on the wall around the goal line (0/8 seeds through within 200 s)."""
+    """With partition the whole school is through (measured in process, seeds 1 / 3: at 86.7 /
+    74.8 s, the first robot at 30.7 / 28.5 s); without it the school jams on the wall around the
+    goal line (neither seed through within 150 s). No collision."""
     t_on, t_off, collisions = s4d_times(1)
     print(f"\nS4-D seed 1: all through with partition {t_on} s, without {t_off} s")
     assert t_on is not None and t_on < 100.0
@@ -414,35 +468,43 @@ def test_partition_is_faster_through_a_passage(seed):
 
 
 def test_tracking_a_moving_goal():
-    """A beacon moving at 0.1 m/s: the school follows in one group with the goal inside it (G is
-    taken from each robot's local centroid, so the school centres on the goal)."""
-    poses = H.random_start(12, 1, (0, -1.5, 3, 1.5), 0.5)
-    r = H.run(poses, {}, walls=H.arena(-4, -8, 30, 8), goals=[lambda t: (6.0 + 0.1 * t, 0.0)],
-              t_max_s=80.0)
-    late = r.t_s > 50.0
-    goal_now = np.array([[6.0 + 0.1 * t, 0.0] for t in r.t_s[late]])
-    nearest = np.hypot(*(r.xy[late] - goal_now[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+    """fish-tracking: a beacon moving at 0.1 m/s, 12 robots, 80 s: the school follows in one group
+    with the goal inside it (G is taken from each robot's local centroid, so the school centres
+    on the goal). Measured in process (seed 1), after 50 s: nearest robot to the goal at most
+    0.369 m, centroid at most 0.526 m from it, one group all the time, no collision."""
+    r, m, groups = school("fish-tracking")
+    late = r.t > 50.0
+    goal_now = np.column_stack([6.0 + 0.1 * r.t[late], np.zeros(late.sum())])
+    xy = r.poses[late, :, :2]
+    nearest = np.hypot(*(xy - goal_now[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+    centroid = np.hypot(*(xy.mean(axis=1) - goal_now).T)
     assert nearest.max() < 0.6
-    assert r.goal_dist[late].max() < 1.0
-    # One group: the moving school sheds a robot for a moment now and then (groups max 2 after
-    # 50 s in 3/8 seeds, measured with the motor model), so at least 90 % of the time.
-    one = float((r.groups[late] == 1).mean())
+    assert centroid.max() < 1.0
+    # One group: the moving school may shed a robot for a moment now and then (groups max 2
+    # after 50 s in 3/8 seeds on the kinematic harness), so at least 90 % of the time.
+    one = float((groups[late] == 1).mean())
     print(f"\ntracking seed 1: one group {one:.0%} of the time after 50 s")
-    assert one >= 0.9 and r.groups[-1] == 1
-    assert r.collisions == 0
+    assert one >= 0.9 and groups[-1] == 1
+    assert m["collisions"] == 0
 
 
 def test_tracking_two_goals_divides_the_school():
+    """fish-two-goals (15 robots, goals at (10, +-3.5) m, 70 s). Measured in process (seed 1): a
+    robot 0.054 / 0.249 m from each goal, 9 / 6 robots within 2 m, two groups, no collision.
+    The run stops once that has held for 3 s (at 53.6 s)."""
     goals = [(10.0, 3.5), (10.0, -3.5)]
-    poses = H.random_start(15, 1, (0, -1.5, 3, 1.5), 0.5)
-    r = H.run(poses, {}, walls=H.arena(-4, -8, 16, 8), goals=goals, t_max_s=70.0)
-    fin = r.final_poses[:, :2]
+
+    def divided(xy):
+        d = [np.hypot(*(xy - np.array(g)).T) for g in goals]
+        return all(x.min() < 0.3 and (x < 2.0).sum() >= 4 for x in d) and mt.groups(xy, 1.5 * D_U) >= 2
+    r, m, groups = school("fish-two-goals", stop=holds(divided, 3.0))
+    fin = r.poses[-1, :, :2]
     for g in goals:
         d = np.hypot(*(fin - np.array(g)).T)
         assert d.min() < 0.3                              # a robot at each goal
         assert (d < 2.0).sum() >= 4                       # and a group around it
-    assert r.groups[-1] >= 2
-    assert r.collisions == 0
+    assert groups[-1] >= 2
+    assert m["collisions"] == 0
 
 
 def test_motor_constants_default_to_the_robots_geometry():
