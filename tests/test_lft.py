@@ -365,12 +365,13 @@ def test_lft_figure_eight():
 
 
 def test_lft_figure_eight_impaired_radio():
-    """Radio 100 ms late (two ticks in all) and 30 % lost, RAB noise 1 cm / 0.01 rad. Measured:
-    slot error 0.288 (as unimpaired: the followers' law reads range and bearing; the radio only
-    carries headings and slots), closest pair 0.908 m, no collision."""
-    r, m, _ = fig8("faults.radio.delay_ms=100", "faults.radio.loss=0.3", "run.seed=3",
+    """Radio payloads two ticks old (faults.radio.delay_ms = 200; the radio alone delivers them
+    at the next tick, and up to 100 ms more still does), 30 % lost, RAB noise 1 cm / 0.01 rad.
+    Measured: slot error 0.288 (as unimpaired: the followers' law reads range and bearing; the
+    radio only carries headings, slots and rates), closest pair 0.907 m, no collision."""
+    r, m, _ = fig8("faults.radio.delay_ms=200", "faults.radio.loss=0.3", "run.seed=3",
                    "sensors.rab.range_noise_m=0.01", "sensors.rab.bearing_noise_rad=0.01")
-    print(f"\nlft-figure-eight, radio +100 ms, 30 % loss, RAB noise 1 cm / 0.01 rad: slot error "
+    print(f"\nlft-figure-eight, radio two ticks old, 30 % loss, RAB noise 1 cm / 0.01 rad: slot error "
           f"{m['slot_error_mean']:.3f} E_O {m['orientation_error_mean']:.3f} min pair "
           f"{m['min_pair_distance_m']:.3f} m, collisions {m['collisions']}; radio {m['messages']}")
     assert m["messages"]["dropped"] > 0.2 * m["messages"]["sent"]        # the impairment was there

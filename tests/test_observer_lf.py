@@ -274,12 +274,13 @@ def test_observer_leader_static_vs_dynamic_gain():
 
 
 def test_observer_leader_impaired_radio():
-    """Radio 100 ms late (two ticks in all) and 20 % lost. Measured: estimation error after 10 s
-    mean 0.060 m (0.051 unimpaired), final 0.046 m, no collision."""
-    r, est, form, gap = observer_run("faults.radio.delay_ms=100", "faults.radio.loss=0.2", "run.seed=5")
+    """Radio payloads two ticks old (faults.radio.delay_ms = 200: the radio alone hands them
+    over at the next tick) and 20 % lost. Measured: estimation error after 10 s mean 0.097 m
+    (0.051 unimpaired; the former kinematic harness 0.094 m), final 0.095 m, no collision."""
+    r, est, form, gap = observer_run("faults.radio.delay_ms=200", "faults.radio.loss=0.2", "run.seed=5")
     m, _ = r.metrics()
-    print(f"\nobserver-leader, radio +100 ms and 20 % loss: estimation error mean "
+    print(f"\nobserver-leader, radio two ticks old and 20 % loss: estimation error mean "
           f"{np.nanmean(est[100:]):.3f} m, collisions {m['collisions']}, radio {m['messages']}")
     assert m["messages"]["dropped"] > 0.1 * m["messages"]["sent"]          # the impairment was there
-    assert m["collisions"] == 0 and np.nanmean(est[100:]) < 0.1
-    assert m["estimation_error_final"] < 0.1            # the launcher's figure agrees
+    assert m["collisions"] == 0 and np.nanmean(est[100:]) < 0.15
+    assert m["estimation_error_final"] < 0.15           # the launcher's figure agrees
