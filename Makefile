@@ -7,7 +7,7 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: demo test test-slow bench install clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py hostsim/_kernels.c   # pip builds hostsim/_kernels.c in place (a C compiler)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test]' --config-settings editable_mode=compat   # a path .pth: no import hook at every start

@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 
+from hostsim._kernels import diff_drive_substeps
+
 TWO_PI = 2.0 * math.pi
 
 
@@ -65,23 +67,12 @@ def diff_drive_steps(theta_rad: np.ndarray, wheel_vel: np.ndarray, wheel_radius_
     Returns dx, dy (S, N) m, the displacement of each substep, and theta (S, N) rad, the heading
     after each. Collisions move positions, never headings, so the headings and the displacements
     do not depend on them: substep k moves a robot from wherever it was to there + (dx, dy)[k].
-    Bit for bit the arithmetic of ``integrate_diff_drive`` called S times (a test checks).
+    Bit for bit the arithmetic of ``integrate_diff_drive`` called S times (a test checks), in
+    compiled code (hostsim/_kernels.c).
     """
-    v, omega = body_twist(wheel_vel.reshape(-1, 2), wheel_radius_m, axle_m)
-    n_steps = len(wheel_vel)
-    dtheta = (omega * dt_s).reshape(n_steps, -1)
-    chord = v.reshape(n_steps, -1) * dt_s * np.sinc(dtheta / TWO_PI)
-    theta = np.empty_like(dtheta)
-    mid = 0.5 * dtheta                       # + th below (commutative: th + 0.5 dtheta as there)
-    th = np.asarray(theta_rad, dtype=np.float64)
-    pi = math.pi
-    for k in range(n_steps):                 # the heading chain, wrapped each substep as there
-        mid[k] += th
-        w = theta[k]
-        np.add(th, dtheta[k], out=w)         # wrap_angle(th + dtheta), written in place:
-        w += pi                              #   mod(x + pi, 2 pi) - pi, then -pi -> pi
-        np.mod(w, TWO_PI, out=w)
-        w -= pi
-        w[w <= -pi] += TWO_PI
-        th = w
-    return chord * np.cos(mid), chord * np.sin(mid), theta
+    vel = np.ascontiguousarray(wheel_vel, dtype=np.float64)
+    shape = vel.shape[:2]
+    dx, dy, theta = np.empty(shape), np.empty(shape), np.empty(shape)
+    diff_drive_substeps(np.ascontiguousarray(theta_rad, dtype=np.float64), vel, float(wheel_radius_m),
+                        float(axle_m), float(dt_s), dx, dy, theta, shape[0], shape[1])
+    return dx, dy, theta

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from hostsim._kernels import motor_substeps
 from hostsim.spec import RobotSpec
 
 AXIS_IDLE = 1
@@ -104,9 +105,9 @@ class WheelMotors:
         call; returns the wheel velocities after each substep, (S, N, 2) rad/s.
 
         Bit for bit what the calls to ``step`` give (a test checks): when no watchdog expires
-        within the substeps, every axis follows a constant target, so only the velocity
-        recurrence runs per substep and the positions are accumulated at the end in the same
-        order of additions. Otherwise it calls ``step`` for each substep.
+        within the substeps, every axis follows a constant target, so the velocity recurrence and
+        the trapezoid positions run per axis in compiled code (hostsim/_kernels.c), with the
+        same operations in the same order. Otherwise it calls ``step`` for each substep.
         """
         if dt_s < 0.0:
             raise ValueError(f"dt_s must be >= 0, got {dt_s}")
@@ -123,30 +124,10 @@ class WheelMotors:
         target = np.where(closed, self.gain * self.setpoint_rad_s, 0.0)
         tau = spec.motor_time_constant_s
         alpha = -math.expm1(-dt_s / tau) if tau > 0.0 else 1.0
-        dv_max = spec.max_wheel_accel_rad_s2 * dt_s
-        vmax = spec.max_wheel_speed_rad_s
-        stopping = target == 0.0
-        stopping = stopping if stopping.any() else None
-        stuck = self.stuck if self.stuck.any() else None
-        dv = np.empty_like(target)
-        for k in range(n_steps):                 # _integrate's recurrence, clip as max then min
-            v_old, v_new = out[k], out[k + 1]
-            np.subtract(target, v_old, out=dv)
-            dv *= alpha
-            np.maximum(dv, -dv_max, out=dv)
-            np.minimum(dv, dv_max, out=dv)
-            np.add(v_old, dv, out=v_new)
-            np.maximum(v_new, -vmax, out=v_new)
-            np.minimum(v_new, vmax, out=v_new)
-            if stopping is not None:
-                v_new[stopping & (np.abs(v_new) < STOP_EPS_RAD_S)] = 0.0
-            if stuck is not None:
-                v_new[stuck] = 0.0
-        advance = 0.5 * (out[:-1] + out[1:]) * dt_s
-        if stuck is not None:
-            advance[:, stuck] = 0.0
-        advance[0] += self.position_rad            # position + a0 + a1 + ..., added in that order
-        self.position_rad[...] = np.add.accumulate(advance, axis=0)[-1]
+        if not (self.position_rad.flags.c_contiguous and self.stuck.flags.c_contiguous):
+            raise ValueError("position_rad and stuck must be C-contiguous (N, 2) arrays")
+        motor_substeps(out, target, alpha, spec.max_wheel_accel_rad_s2 * dt_s, spec.max_wheel_speed_rad_s,
+                       STOP_EPS_RAD_S, target == 0.0, self.stuck, self.position_rad, dt_s, n_steps, target.size)
         self.velocity_rad_s[...] = out[-1]
         return out[1:]
 

@@ -1,0 +1,145 @@
+/* hostsim._kernels: the physics' per-substep recurrences in C (see hostsim/kernels.py).
+ *
+ * numpy can only run these as a Python loop of operations on tiny arrays, which dominated a
+ * small swarm's host time. Each function does, element by element, exactly the floating-point
+ * operations of the numpy formulation it replaced, in the same order, so the results are bit
+ * for bit those of the substep-by-substep reference (tests/test_physics_batch.py). Built with
+ * -ffp-contract=off (no fused multiply-add) and without -ffast-math: IEEE double arithmetic and
+ * the C library's sin and cos, the ones numpy calls.
+ *
+ * Arrays arrive as C-contiguous buffers (float64, or bool as one byte); their sizes are checked
+ * against the dimensions passed alongside.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+static int check_len(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
+{
+    if (b->len != items * itemsize) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd bytes, expected %zd", name, b->len, items * itemsize);
+        return -1;
+    }
+    return 0;
+}
+
+/* motor_substeps(out, target, alpha, dv_max, vmax, stop_eps, stopping, stuck, position, dt_s,
+ *                n_steps, n_axes)
+ * out (n_steps + 1, n_axes) float64: row 0 the velocities at the start, rows 1.. written.
+ * Per substep: dv = (target - v) * alpha clipped to +-dv_max (max, then min, as np.maximum and
+ * np.minimum: a tie or a NaN keeps dv); v + dv clipped to +-vmax; an axis whose target is 0
+ * (stopping) and slower than stop_eps stops; a stuck axis holds 0. position gains
+ * 0.5 * (v_k + v_k+1) * dt_s per substep, in order (0.0 for a stuck axis). */
+static PyObject *motor_substeps(PyObject *self, PyObject *args)
+{
+    Py_buffer out, target, stopping, stuck, position;
+    double alpha, dv_max, vmax, stop_eps, dt;
+    Py_ssize_t n_steps, n;
+    if (!PyArg_ParseTuple(args, "w*y*ddddy*y*w*dnn", &out, &target, &alpha, &dv_max, &vmax, &stop_eps,
+                          &stopping, &stuck, &position, &dt, &n_steps, &n))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&out, (n_steps + 1) * n, 8, "out") || check_len(&target, n, 8, "target") ||
+        check_len(&stopping, n, 1, "stopping") || check_len(&stuck, n, 1, "stuck") ||
+        check_len(&position, n, 8, "position"))
+        goto done;
+    double *o = (double *)out.buf, *p = (double *)position.buf;
+    const double *t = (const double *)target.buf;
+    const unsigned char *stop = (const unsigned char *)stopping.buf, *hold = (const unsigned char *)stuck.buf;
+    for (Py_ssize_t a = 0; a < n; a++) {
+        double v = o[a], pos = p[a], tgt = t[a];
+        for (Py_ssize_t k = 0; k < n_steps; k++) {
+            double dv = (tgt - v) * alpha;
+            if (dv < -dv_max) dv = -dv_max;
+            if (dv > dv_max) dv = dv_max;
+            double nv = v + dv;
+            if (nv < -vmax) nv = -vmax;
+            if (nv > vmax) nv = vmax;
+            if (stop[a] && fabs(nv) < stop_eps) nv = 0.0;
+            if (hold[a]) {
+                nv = 0.0;
+                pos = pos + 0.0;
+            } else {
+                pos = pos + 0.5 * (v + nv) * dt;
+            }
+            o[(k + 1) * n + a] = nv;
+            v = nv;
+        }
+        p[a] = pos;
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&out); PyBuffer_Release(&target); PyBuffer_Release(&stopping);
+    PyBuffer_Release(&stuck); PyBuffer_Release(&position);
+    return result;
+}
+
+/* diff_drive_substeps(theta0, vel, wheel_radius_m, axle_m, dt_s, dx, dy, theta, n_steps, n)
+ * integrate_diff_drive's arithmetic over n_steps substeps: vel (n_steps, n, 2) wheel speeds;
+ * writes dx, dy (n_steps, n), the chord of each substep's arc along its mean heading, and theta
+ * (n_steps, n), the heading after each, wrapped to (-pi, pi] every substep as wrap_angle does
+ * (np.mod's sign rule: fmod, then + 2 pi when the remainder is negative). */
+static PyObject *diff_drive_substeps(PyObject *self, PyObject *args)
+{
+    Py_buffer theta0, vel, dxb, dyb, thb;
+    double r, axle, dt;
+    Py_ssize_t n_steps, n;
+    if (!PyArg_ParseTuple(args, "y*y*dddw*w*w*nn", &theta0, &vel, &r, &axle, &dt, &dxb, &dyb, &thb,
+                          &n_steps, &n))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&theta0, n, 8, "theta0") || check_len(&vel, n_steps * n * 2, 8, "vel") ||
+        check_len(&dxb, n_steps * n, 8, "dx") || check_len(&dyb, n_steps * n, 8, "dy") ||
+        check_len(&thb, n_steps * n, 8, "theta"))
+        goto done;
+    const double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
+    const double *th0 = (const double *)theta0.buf, *w = (const double *)vel.buf;
+    double *dx = (double *)dxb.buf, *dy = (double *)dyb.buf, *tho = (double *)thb.buf;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double th = th0[i];
+        for (Py_ssize_t k = 0; k < n_steps; k++) {
+            double left = w[(k * n + i) * 2] * r, right = w[(k * n + i) * 2 + 1] * r;
+            double v = 0.5 * (left + right);
+            double dtheta = ((right - left) / axle) * dt;
+            double x = dtheta / two_pi, sinc;
+            if (x == 0.0) {
+                sinc = 1.0;                       /* np.sinc is exactly 1 at 0 */
+            } else {
+                double y = pi * x;
+                sinc = sin(y) / y;
+            }
+            double chord = v * dt * sinc;
+            double mid = 0.5 * dtheta + th;
+            double a = th + dtheta + pi;
+            double m = fmod(a, two_pi);           /* np.mod(a, 2 pi) */
+            if (m != 0.0) {
+                if (m < 0.0) m += two_pi;
+            } else {
+                m = 0.0;                          /* copysign(0, 2 pi) */
+            }
+            double wr = m - pi;
+            if (wr <= -pi) wr += two_pi;
+            th = wr;
+            tho[k * n + i] = wr;
+            dx[k * n + i] = chord * cos(mid);
+            dy[k * n + i] = chord * sin(mid);
+        }
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&theta0); PyBuffer_Release(&vel); PyBuffer_Release(&dxb);
+    PyBuffer_Release(&dyb); PyBuffer_Release(&thb);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
+    {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_kernels", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit__kernels(void) { return PyModule_Create(&module); }
