@@ -105,6 +105,8 @@ class Lft(App):
         "waypoints": [],                # [[x_m, y_m], ...] in the leader's localisation frame
         "loop": True,                   # close the waypoint list
         "leader_speed_mps": 0.5,        # m/s (seed S1-I: ~0.5)
+        "wait_lag_m": 0.0,              # m, the leader slows while a follower lags its slot by more
+                                        # (0: never, the seed's leader); stops at twice this
         "lookahead_m": 0.6,             # m, pure-pursuit carrot distance
         "stop_radius_m": 0.05,          # m, the leader stops this close to the last waypoint
         # --- radio (6.) -------------------------------------------------------------------
@@ -200,6 +202,7 @@ class Lft(App):
         self.path = WaypointPath(wps, bool(p["loop"]), float(p["lookahead_m"]),
                                  float(p["stop_radius_m"]))
         self._v_lead = float(p["leader_speed_mps"])
+        self._wait = float(p["wait_lag_m"])
 
         # Radio state per source: time, slot, eta, v, w, psi, hops, bearings {id: bearing}.
         self._rx_t = [-math.inf] * n
@@ -280,7 +283,7 @@ class Lft(App):
         self._update_headings(seen, t, dt)
         hits = self._beam_hits(obs, robots)
         if self.is_leader:
-            v_ref, w_ref, ux, uy = self._leader_ref(obs)
+            v_ref, w_ref, ux, uy = self._leader_ref(obs, seen, t)
         else:
             if self._lft and t - self._t_lft >= self._lft_T - 1e-9:
                 self._update_lft(obs, hits, t - self._t_lft if self._t_lft > -math.inf else dt)
@@ -484,8 +487,17 @@ class Lft(App):
         return ux, uy / self._l + lam * self._kphi * wrap_angle(psi), ux, uy
 
     # ------------------------------------------------------------------------------ 7. leader
-    def _leader_ref(self, obs: Observation) -> tuple[float, float, float, float]:
-        ux, uy = self.path.reference(getattr(obs, "pose", None), self._v_lead, self._l)
+    def _leader_ref(self, obs: Observation, seen: dict, t: float) -> tuple[float, float, float, float]:
+        speed = self._v_lead
+        if self._wait > 0.0:
+            lag = 0.0
+            for j, (r, _b) in seen.items():           # lag: range beyond the slot's distance
+                sj = self._rx_slot[j] if t - self._rx_t[j] <= self._timeout else self.slots0[j]
+                d = r - (sj[0] * sj[0] + sj[1] * sj[1]) ** 0.5
+                if d > lag:
+                    lag = d
+            speed *= min(1.0, max(0.0, 2.0 - lag / self._wait))
+        ux, uy = self.path.reference(getattr(obs, "pose", None), speed, self._l)
         return ux, uy / self._l, ux, uy
 
     # ------------------------------------------------------------------------------ 5. DWA
