@@ -15,35 +15,11 @@ from ..control import TWO_PI as _TWO_PI, wrap_angle
 from ..control.drive import capped_wheels, slew, twist
 from ..control.dwa import arc_contact, margin_and_free as _margin_and_free  # noqa: F401 (arc_contact: tests)
 from ..control.paths import WaypointPath, wedge_slots
+from ..control.transform import choose_lon_eta, closest_slots, lft_lateral, lft_longitudinal, sig as _sig
 from ..control.radio import HOPS_NONE as _HOPS_NONE, LFT_MAX_ENTRIES, decode_lft, encode_lft
 from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, at_least, between, per_robot, robot_defaults
 
-_TINY = 1e-9
-
-
-def _sig(x: float) -> float:
-    if x >= 0.0:
-        return 1.0 / (1.0 + math.exp(-x))
-    e = math.exp(x)
-    return e / (1.0 + e)
-
-
 _CHOICES: dict = {}
-
-
-def lft_lateral(lat0: float, eta: float, k1: float, k2: float, normalise: bool = True) -> float:
-    """psi^x of eq. 11 (our lateral axis): lat0 (1 - S(eta))."""
-    s = _sig(k1 * (eta - k2))
-    if normalise:
-        s0 = _sig(-k1 * k2)
-        s1 = _sig(k1 * (1.0 - k2))
-        s = (s - s0) / (s1 - s0) if s1 > s0 else (1.0 if eta >= k2 else 0.0)
-    return lat0 * (1.0 - s)
-
-
-def lft_longitudinal(lon0: float, lon_col: float, eta: float) -> float:
-    """psi^y of eq. 11 (our longitudinal axis): linear from lon0 (eta 0) to lon_col (eta 1)."""
-    return lon0 + (lon_col - lon0) * eta
 
 
 @register
@@ -85,6 +61,9 @@ class Lft(App):
         "bias_rate_mps": 0.4,           # m/s, largest slot speed (Remark 2)
         "column_spacing_m": 0.8,        # m, spacing of the column psi(1)
         "column_rank": [],              # rank in the column per robot id; [] = followers by id
+        "column_lon_eta": 0.0,          # 1, eta at which a slot reaches its column place ahead-
+                                        # back (1: the seed's psi^y; 0: 1 if eq. 9 holds, else
+                                        # the largest of 0.9 ... 0.3 that keeps it)
         "slot_min_sep_m": 0.45,         # m, epsilon of eq. 9 (diameter 0.36 + margin)
         "robot_tol_m": 0.1,             # m, a beam hit this close to a seen robot's rim is it
         # --- DWA (5.) ---------------------------------------------------------------------
@@ -117,7 +96,8 @@ class Lft(App):
                            "leader_id": NON_NEGATIVE, "side_m": POSITIVE, "gain_u": NON_NEGATIVE,
                            "gain_phi": NON_NEGATIVE, "heading_filter": UNIT,
                            "fov_angle_rad": between(0.0, 2.0 * math.pi), "dwa_grid": at_least(2),
-                           "v_max_frac": NON_NEGATIVE})
+                           "v_max_frac": NON_NEGATIVE,
+                           "column_lon_eta": between(0.0, 1.0)})
 
     @classmethod
     def check_params(cls, p: dict, n_robots: int) -> None:
@@ -159,7 +139,17 @@ class Lft(App):
         self._k1 = float(p["lft_k1"])
         self._k2 = float(p["lft_k2"])
         self._norm = bool(p["lft_normalise"])
-        self.min_slot_separation = self._check_remark1(float(p["slot_min_sep_m"]))
+        eps = float(p["slot_min_sep_m"])
+        lon_eta = float(p["column_lon_eta"])
+        if lon_eta > 0.0:
+            best = closest_slots(self.slots0, self.col_lon, self._lid, self._k1, self._k2, self._norm, lon_eta)
+        else:
+            lon_eta, best = choose_lon_eta(self.slots0, self.col_lon, self._lid, self._k1, self._k2, self._norm, eps)
+        if best < eps:
+            raise ParamError("lft", "slot_min_sep_m", f"slots violate eq. 9: two slots come "
+                             f"{best:.3f} m close (< slot_min_sep_m = {eps})")
+        self.lon_eta = lon_eta
+        self.min_slot_separation = best
 
         g = geometry
         self._body = g.body_radius_m
@@ -239,24 +229,8 @@ class Lft(App):
         lon0, lat0 = self.slots0[j]
         if j == self._lid:
             return (lon0, lat0)
-        return (lft_longitudinal(lon0, self.col_lon[j], eta),
+        return (lft_longitudinal(lon0, self.col_lon[j], eta, self.lon_eta),
                 lft_lateral(lat0, eta, self._k1, self._k2, self._norm))
-
-    def _check_remark1(self, eps: float) -> float:
-        grid = [k / 10.0 for k in range(11)]
-        best = math.inf
-        n = self.n_robots
-        for i in range(n):
-            for j in range(i + 1, n):
-                gi = [self.slot_target(i, e) for e in grid] if i != self._lid else [self.slots0[i]]
-                gj = [self.slot_target(j, e) for e in grid] if j != self._lid else [self.slots0[j]]
-                for a in gi:
-                    for b in gj:
-                        best = min(best, math.hypot(a[0] - b[0], a[1] - b[1]))
-        if best < eps:
-            raise ParamError("lft", "slot_min_sep_m", f"slots violate eq. 9: two slots come "
-                             f"{best:.3f} m close (< slot_min_sep_m = {eps})")
-        return best
 
     # ------------------------------------------------------------------------------ step
     def step(self, obs: Observation) -> Command:
