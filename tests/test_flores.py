@@ -28,8 +28,10 @@ L = 1.5
 SHAPE = np.array([[0.75, -L * S3 / 2], [0.0, -L / S3], [0.0, 0.0], [-0.75, -L * S3 / 2]])
 ALL_PAIRS = [(i, j) for i in range(4) for j in range(i + 1, 4)]
 SEED_STARTS = np.array([[-1.0, 1.0], [1.0, -1.0], [-1.0, -1.0], [1.0, 1.0]])
-BARE = {"governor": False, "wheel_accel_rad_s2": 0.0}     # the law alone (plus the wheel cap)
+BARE = {"governor": False, "wheel_accel_rad_s2": 0.0,    # the law alone (plus the wheel cap)
+        "wheel_speed_frac": 1.0}                           # (the scenario sets 0.5)
 SEEDLIKE = {**BARE, "guard_m": 0.0}                        # ... and the seed's delta_ij
+APP_DEFAULTS = {"wheel_speed_frac": 1.0, "guard_m": 0.1}  # the app's, not the scenario's
 # Closed-loop bounds on hostsim's motors, measured 18.0 s and 0.414 m (the kinematic harness,
 # wheels without lag: 16.1 s, 0.54 m, bound 0.52): the lagging, acceleration-limited wheels let
 # the points close further before the repulsion turns them, as in docs/flores.md.
@@ -285,11 +287,29 @@ def check_four(res, conv_max_s, min_alpha, tol=0.01):
 
 def test_flores_four_reproduction():
     """Seed 002 section 4.2: starts (-1, 1), (1, -1), (-1, -1), (1, 1), headings 0 (missing in
-    the seed), the scenario as ``shoal run flores-four`` runs it (docs/fidelity.md: converged
-    26.2 s, closest off-axis points 0.376 m, closest centres 0.458 m; the kinematic harness, no
-    motor lag, had 23.2 s, 0.47 m, 0.44 m and bounded the points at 0.44 m)."""
+    the seed), the scenario as ``shoal run flores-four`` runs it (half wheel speed, guard 0.2 m):
+    the seed's bound d = 0.65 m on the off-axis points, nearly (docs/fidelity.md: converged
+    33.8 s, closest off-axis points 0.694 m, closest centres 0.657 m)."""
     res = run_four()
+    check_four(res, 36.0, 0.6)
+    assert res.min_pair_m().min() > 0.6
+
+
+@pytest.mark.parametrize("seed", [2, 8])
+def test_flores_four_keeps_the_bound_on_other_seeds(seed):
+    """Other run seeds (localisation noise): measured on seeds 1-8 0.681-0.707 m between points,
+    0.619-0.668 m between centres, converged in 32.7-34.0 s."""
+    res = run_four(cli={"run.seed": seed})
+    check_four(res, 36.0, 0.6)
+    assert res.min_pair_m().min() > 0.58
+
+
+def test_flores_four_app_defaults_close_in():
+    """The app's own defaults (full wheel speed, guard 0.1 m) on the same starts converge sooner
+    but let the points close well inside d (measured 26.2 s, 0.376 m points, 0.458 m centres)."""
+    res = run_four(APP_DEFAULTS)
     check_four(res, 30.0, 0.35)
+    assert alpha_distances(res).min() < 0.5
     assert res.min_pair_m().min() > 0.40
 
 
