@@ -11,12 +11,15 @@ import math
 import operator
 
 from ..app import App, Command, Observation, radio_items, register
-from ..control import TWO_PI as _TWO_PI, wrap_angle
+from ..control import wrap_angle
 from ..control.drive import capped_wheels, slew, twist
 from ..control.dwa import arc_contact, margin_and_free as _margin_and_free  # noqa: F401 (arc_contact: tests)
-from ..control.paths import WaypointPath, wedge_slots
-from ..control.transform import choose_lon_eta, closest_slots, lft_lateral, lft_longitudinal, sig as _sig
+from ..control.fov import beam_hits, density
+from ..control.headings import leader_heading, update_relative_headings
+from ..control.paths import WaypointPath
 from ..control.radio import HOPS_NONE as _HOPS_NONE, LFT_MAX_ENTRIES, decode_lft, encode_lft
+from ..control.transform import (choose_lon_eta, closest_slots, formation_slots, lft_lateral,
+                                 lft_longitudinal, sig as _sig)
 from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, at_least, between, per_robot, robot_defaults
 
 _CHOICES: dict = {}
@@ -116,26 +119,8 @@ class Lft(App):
             raise ValueError(f"lft: robot id {robot_id} outside 0..{n - 1}")
         self._lid = int(p["leader_id"])
         self.is_leader = robot_id == self._lid
-        slots = p["slots"] or None
-        if slots is None:
-            base = wedge_slots(n, float(p["side_m"]))
-            order = [self._lid] + [j for j in range(n) if j != self._lid]
-            slots = [None] * n
-            for k, j in enumerate(order):
-                slots[j] = base[k]
-        lx, ly = slots[self._lid]
-        self.slots0 = [(float(s[0]) - lx, float(s[1]) - ly) for s in slots]   # leader at 0
-        spacing = float(p["column_spacing_m"])
-        ranks = p["column_rank"]
-        if ranks:
-            rank = [float(r) for r in ranks]
-        else:
-            rank, k = [0.0] * n, 0
-            for j in range(n):
-                if j != self._lid:
-                    k += 1
-                    rank[j] = float(k)
-        self.col_lon = [-spacing * rank[j] for j in range(n)]
+        self.slots0, self.col_lon = formation_slots(n, self._lid, p["slots"], float(p["side_m"]),
+                                                    p["column_rank"], float(p["column_spacing_m"]))
         self._k1 = float(p["lft_k1"])
         self._k2 = float(p["lft_k2"])
         self._norm = bool(p["lft_normalise"])
@@ -255,7 +240,7 @@ class Lft(App):
                 seen[j] = (r, b)
         robots = list(pts)
         self._update_headings(seen, t, dt)
-        hits = self._beam_hits(obs, robots)
+        hits = beam_hits(obs.proximity_m, obs.proximity_max_m, self._body, self._rob_tol, robots)
         if self.is_leader:
             v_ref, w_ref, ux, uy = self._leader_ref(obs, seen, t)
         else:
@@ -301,95 +286,19 @@ class Lft(App):
 
     # ------------------------------------------------------------------------------ 1. headings
     def _update_headings(self, seen: dict, t: float, dt: float) -> None:
-        me = self.robot_id
-        w_me = self._w_cmd
-        for j in range(self.n_robots):
-            if j == me:
-                continue
-            fresh = t - self._rx_t[j] <= self._timeout
-            have = t - self._rel_t[j] <= self._timeout
-            prop = self._rel[j] + (self._rx_w[j] - w_me) * dt if fresh else self._rel[j]
-            meas = None
-            if self._rx_new[j]:
-                a_ji = self._rx_bear[j].get(me)
-                a_ij = self._prev_bear.get(j)
-                if a_ji is not None and a_ij is not None:
-                    meas = wrap_angle(a_ij - a_ji + math.pi + (self._rx_w[j] - w_me) * dt)
-            if meas is not None:
-                self._rel[j] = wrap_angle(prop + self._hf * wrap_angle(meas - prop)) if have else meas
-                self._rel_t[j] = t
-            elif have:
-                self._rel[j] = wrap_angle(prop)
+        n, me = self.n_robots, self.robot_id
+        update_relative_headings(me, n, t, dt, self._w_cmd, self._timeout, self._hf, self._rel, self._rel_t,
+                                 self._rx_t, self._rx_w, self._rx_new, self._rx_bear, self._prev_bear)
         if self.is_leader:
             self.psi, self.hops = 0.0, 0
-            return
-        lid = self._lid
-        if t - self._rel_t[lid] <= self._timeout:
-            self.psi, self.hops = self._rel[lid], 1
-            return
-        best, best_h = None, _HOPS_NONE
-        for j in range(self.n_robots):
-            if j == me or j == lid:
-                continue
-            h = self._rx_hops[j]
-            if h < best_h - 1 and t - self._rx_t[j] <= self._timeout and t - self._rel_t[j] <= self._timeout:
-                best, best_h = j, h + 1
-        if best is None:
-            self.psi, self.hops = None, _HOPS_NONE
         else:
-            self.psi, self.hops = wrap_angle(self._rel[best] + self._rx_psi[best]), best_h
-
-    # ------------------------------------------------------------------------------ sensing
-    def _beam_hits(self, obs: Observation, robots: list) -> list:
-        """Proximity hit points (x, y, beam angle) in the body frame that are not robots."""
-        prox = obs.proximity_m
-        k = len(prox)
-        if not k:
-            return []
-        pmax = obs.proximity_max_m
-        body = self._body
-        reach = body + self._rob_tol
-        out = []
-        for b, rho in enumerate(prox):
-            if not (rho < pmax) or not math.isfinite(rho):
-                continue
-            if rho < 0.0:
-                rho = 0.0
-            a = _TWO_PI * b / k
-            hx = (body + rho) * math.cos(a)
-            hy = (body + rho) * math.sin(a)
-            robot = False
-            for x, y, _, _ in robots:
-                if math.hypot(hx - x, hy - y) < reach:
-                    robot = True
-                    break
-            if not robot:
-                out.append((hx, hy, wrap_angle(a)))
-        return out
+            self.psi, self.hops = leader_heading(me, n, self._lid, t, self._timeout, self._rel, self._rel_t,
+                                                 self._rx_t, self._rx_hops, self._rx_psi, _HOPS_NONE)
 
     # ------------------------------------------------------------------------------ 4. LFT
-    def _density(self, obs: Observation, hits: list, centre: float, half: float,
-                 limit: float) -> float:
-        """Fraction of the beams within +-half of ``centre`` whose hit (not a robot) is closer
-        than ``limit`` from the rim."""
-        k = len(obs.proximity_m)
-        if not k:
-            return 0.0
-        total = 0
-        for b in range(k):
-            if abs(wrap_angle(_TWO_PI * b / k - centre)) <= half + 1e-9:
-                total += 1
-        if not total:
-            return 0.0
-        body = self._body
-        cnt = 0
-        for hx, hy, a in hits:
-            if abs(wrap_angle(a - centre)) <= half + 1e-9 and math.hypot(hx, hy) - body < limit:
-                cnt += 1
-        return cnt / total
-
     def _update_lft(self, obs: Observation, hits: list, period: float) -> None:
-        eta_raw = self._density(obs, hits, 0.0, self._half_fov, self._gamma)
+        k, body = len(obs.proximity_m), self._body
+        eta_raw = density(k, hits, 0.0, self._half_fov, self._gamma, body)
         if self._query and self.psi is not None:
             lon0, lat0 = self.slots0[self.robot_id]
             dx, dy = lon0 - self.slot[0], lat0 - self.slot[1]
@@ -397,8 +306,7 @@ class Lft(App):
                 c, s = math.cos(self.psi), math.sin(self.psi)
                 qx, qy = c * dx - s * dy, s * dx + c * dy
                 dist = math.hypot(qx, qy)
-                eta_raw = max(eta_raw, self._density(obs, hits, math.atan2(qy, qx), self._half_fov,
-                                                     dist + self._body))
+                eta_raw = max(eta_raw, density(k, hits, math.atan2(qy, qx), self._half_fov, dist + body, body))
         self._eta_raw = eta_raw
         tau = self._tau_up if eta_raw > self.eta else self._tau_dn
         self.eta += (1.0 - math.exp(-period / tau)) * (eta_raw - self.eta)

@@ -7,11 +7,15 @@
 * ``consensus``: total energy from the radio, the chirality vote and mirror pull;
 * ``formation``: the seed-000 polygon's graph and its false-formation adaptation;
 * ``paths``: waypoint pursuit and the wedge slots;
+* ``dwa``: a candidate arc's contact, stopping margin and free path (lft's dynamic window);
+* ``fov``: proximity hits that are not robots, the obstacle density of a field of view;
+* ``headings``: relative headings from exchanged bearings, the leader's through hops;
+* ``transform``: seed 001's formation transformation (eq. 11) and its eq. 9 check;
 * ``radio``: each app's radio payload codec on the message catalogue's scales.
 
 Apps import only ``firmware_py.app``, ``firmware_py.params`` and this package.
 """
 from __future__ import annotations
 
-from . import angles, avoid, consensus, drive, formation, paths, radio  # noqa: F401
+from . import angles, avoid, consensus, drive, dwa, formation, fov, headings, paths, radio, transform  # noqa: F401
 from .angles import HALF_PI, PI, TWO_PI, beam_trig, reverse_gear, wrap_angle  # noqa: F401

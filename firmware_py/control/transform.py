@@ -6,8 +6,35 @@ from __future__ import annotations
 
 import math
 
+from .paths import wedge_slots
+
 #: column_lon_eta values the automatic choice tries, the seed's linear psi^y (1.0) first.
 LON_ETA_CHOICES = (1.0, 0.9, 0.8, 0.7, 0.6, 0.5, 0.4, 0.3)
+
+
+def formation_slots(n: int, leader: int, slots: list, side_m: float, ranks: list,
+                    spacing_m: float) -> tuple[list, list]:
+    """(slots0, col_lon): every robot's default slot relative to the leader's (``slots`` per id,
+    or [] for the wedge of side_m with the leader at its apex and the others by id), and its
+    column place ahead-back, -spacing_m x its rank (``ranks`` per id, or [] for the followers
+    by id: 1, 2, ...)."""
+    if not slots:
+        base = wedge_slots(n, side_m)
+        order = [leader] + [j for j in range(n) if j != leader]
+        slots = [None] * n
+        for k, j in enumerate(order):
+            slots[j] = base[k]
+    lx, ly = slots[leader]
+    slots0 = [(float(s[0]) - lx, float(s[1]) - ly) for s in slots]   # leader at 0
+    if ranks:
+        rank = [float(r) for r in ranks]
+    else:
+        rank, k = [0.0] * n, 0
+        for j in range(n):
+            if j != leader:
+                k += 1
+                rank[j] = float(k)
+    return slots0, [-spacing_m * rank[j] for j in range(n)]
 
 
 def sig(x: float) -> float:
