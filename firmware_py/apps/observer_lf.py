@@ -11,31 +11,17 @@ import math
 import operator
 
 from ..app import App, Command, Observation, radio_items, register
-from ..control import TWO_PI as _TWO_PI, wrap_angle
-from ..control.drive import cap_twist
+from ..control import wrap_angle
+from ..control.drive import cap_twist, unicycle_step
 from ..control.paths import WaypointPath, wedge_slots
+from ..control.potential import apf_coefficient, omega_factor
 from ..control.radio import MILLI, decode_observer, encode_observer
+from ..control.sensing import obstacle_points, own_pose
 from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, per_robot, robot_ids
 
 _F_LEADER, _F_VALID, _F_PINNED = 1, 2, 4
 _CHOICES = {"omega_form": ("tanh", "sin"), "offset_frame": ("world", "leader"),
             "leader_position": ("rab", "radio"), "observer_init": ("first", "own")}
-
-
-def apf_coefficient(delta: float, r: float, big_r: float) -> float:
-    """g of 3. and 5.: dV/dp_i = vs * g * (p_i - p_j); 0 for delta >= R; at or below r the
-    value at r + 1 mm (the seed: 0, see 3.)."""
-    if delta >= big_r:
-        return 0.0
-    d2 = max(delta, r + 1e-3) ** 2
-    return 4.0 * (big_r * big_r - r * r) * (d2 - big_r * big_r) / (d2 - r * r) ** 3
-
-
-def omega_factor(th: float, form: str) -> float:
-    """f(theta_E) of eq. 30: tanh(th)/th or sin(th)/th, 1 at 0."""
-    if abs(th) < 1e-6:
-        return 1.0
-    return (math.tanh(th) if form == "tanh" else math.sin(th)) / th
 
 
 @register
@@ -241,18 +227,7 @@ class ObserverLf(App):
         self._v_cmd, self._w_cmd = v, w
         return Command(v_mps=v, omega_rad_s=w, radio=self._payload())
 
-    @staticmethod
-    def _pose(obs: Observation):
-        pose = getattr(obs, "pose", None)
-        if pose is None:
-            return None
-        try:
-            x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
-        except (TypeError, ValueError, IndexError):
-            return None
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
-            return None
-        return x, y, th
+    _pose = staticmethod(own_pose)        # obs.pose as three finite floats, or None
 
     def _lead(self, pose) -> Command:
         ux, uy = self.path.reference(pose, self._v_lead, self._l)
@@ -300,11 +275,7 @@ class ObserverLf(App):
         return encode_observer(flags, x, y, wrap_angle(th), v, w, self._t_s)
 
     # ------------------------------------------------------------------------------ 2.
-    @staticmethod
-    def _predict(q, dt: float):
-        x, y, th, v, w = q
-        mid = th + 0.5 * w * dt
-        return (x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), wrap_angle(th + w * dt), v, w)
+    _predict = staticmethod(unicycle_step)  # the estimate dt later (control.drive)
 
     def _observe(self, pose, robots, seen_leader, t: float, dt: float) -> None:
         lid = self._lid
@@ -377,60 +348,8 @@ class ObserverLf(App):
     # ------------------------------------------------------------------------------ 3.
     def _obstacles(self, obs: Observation, pose, robots) -> list:
         """World points (x, y) of the obstacle objects of 3. (closest hit per beam cluster)."""
-        prox = obs.proximity_m
-        k = len(prox)
-        if not k:
-            return []
-        x, y, th = pose
-        pmax = obs.proximity_max_m
-        body = self._body
-        reach = body + self._rob_tol
-        pts = []                                       # (beam index, wx, wy, rho) or None
-        for i, rho in enumerate(prox):
-            if not (rho < pmax) or not math.isfinite(rho):
-                pts.append(None)
-                continue
-            rho = max(rho, 0.0)
-            a = th + _TWO_PI * i / k
-            hx = x + (body + rho) * math.cos(a)
-            hy = y + (body + rho) * math.sin(a)
-            robot = False                          # any(...) over the robots, without the generator
-            for _, rx, ry, _ in robots:
-                if math.hypot(hx - rx, hy - ry) < reach:
-                    robot = True
-                    break
-            if robot:
-                pts.append(None)
-                continue
-            pts.append((hx, hy, rho))
-        if all(q is None for q in pts):
-            return []
-        # Clusters of consecutive hits around the ring; start after a gap if there is one.
-        start = 0
-        for i in range(k):
-            if pts[i] is None or pts[i - 1] is None or \
-                    math.hypot(pts[i][0] - pts[i - 1][0], pts[i][1] - pts[i - 1][1]) > self._cluster:
-                start = i
-                break
-        out = []
-        best = None
-        prev = None
-        for m in range(k):
-            q = pts[(start + m) % k]
-            if q is None:
-                if best is not None:
-                    out.append(best)
-                best = prev = None
-                continue
-            if prev is not None and math.hypot(q[0] - prev[0], q[1] - prev[1]) > self._cluster:
-                out.append(best)
-                best = None
-            if best is None or q[2] < best[2]:
-                best = q
-            prev = q
-        if best is not None:
-            out.append(best)
-        return [(q[0], q[1]) for q in out]
+        return obstacle_points(obs.proximity_m, obs.proximity_max_m, pose, self._body,
+                               self._body + self._rob_tol, robots, self._cluster)
 
     def _grad(self, px: float, py: float, qx: float, qy: float, r: float, big_r: float):
         """(g, dx, dy, Delta): g of 3., p_i - p_j and its length."""

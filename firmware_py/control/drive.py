@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from ..params import NON_NEGATIVE, UNIT
+from .angles import wrap_angle
 
 
 def wheels(v: float, w: float, r: float, half: float) -> tuple[float, float]:
@@ -166,3 +167,11 @@ def drive_from_params(p: dict, geometry) -> Drive:
                  float(p["clearance_m"]), float(p["governor_share"]),
                  float(p["brake_accel_mps2"]), float(p["brake_lag_s"]),
                  float(p["wheel_accel_rad_s2"]))
+
+
+def unicycle_step(q, dt: float) -> tuple[float, float, float, float, float]:
+    """The unicycle state q = (x, y, theta, v, w) dt later at constant v and w (the heading of
+    the step's midpoint; theta wrapped)."""
+    x, y, th, v, w = q
+    mid = th + 0.5 * w * dt
+    return (x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), wrap_angle(th + w * dt), v, w)
