@@ -3,95 +3,26 @@
 Each robot picks one or two neighbours (or a virtual one at an obstacle or the goal) by its
 mode and steers to the local-interaction target between them, under a braking governor. The
 law, its equations (numbered as the comments cite them) and the choices behind it:
-docs/fish-school.md.
+docs/fish-school.md. The lattice geometry is control.lattice's, the sensing control.sensing's.
 """
 from __future__ import annotations
 
 import math
-from bisect import bisect_left
 
 from ..app import App, Command, Observation, register
-from ..control import PI as _PI, TWO_PI as _TWO_PI, reverse_gear, wrap_angle
+from ..control import TWO_PI as _TWO_PI, reverse_gear, wrap_angle  # noqa: F401  (_TWO_PI: tests)
 from ..control.drive import stop_speed
+from ..control.lattice import (dist as _dist, first_in_sector, in_sector, local_interaction,  # noqa: F401
+                               passage, second as _second, unification)
+from ..control.sensing import Pt as _Pt, nearest_goal, open_beams, points
 from ..params import POSITIVE, ParamSpec, robot_defaults
 
-_FOUR_PI = 4.0 * math.pi
-_INF = math.inf
-_SQRT3 = math.sqrt(3.0)
 _GOV_MARGIN = 1.0 + 1e-9     # _govern's early exit: a bound this far above the budget cannot lower it
-_PRUNE_M = 1e-6              # _beams' early exit: a robot this much beyond reach is not near the hit
-_CELL_MARGIN = 1.001         # _outside_group's grid cell: this times the group range
-_GRID_MAX_CELLS_PER_PT = 16  # _outside_group's grid, at most this many cells per reading (else a plain scan)
 _TINY = 1e-9
 _SLIDE_PASSES = 3
 
 MODE_MAINTENANCE, MODE_PARTITION, MODE_UNIFICATION, MODE_LOST = (
     "maintenance", "partition", "unification", "lost")
-
-
-def local_interaction(p_i: tuple[float, float], p_s1: tuple[float, float],
-                      p_s2: tuple[float, float], d_u: float) -> tuple[float, float]:
-    """Seed Algorithm-1: the target point of robot i (any common frame, metres).
-
-    p_t = centroid(p_i, p_s1, p_s2) + (d_u / sqrt 3) n, n the unit normal of s1-s2 on p_i's side
-    (the left normal of s1 -> s2 when p_i is on the line). Coincident s1 and s2: the point at d_u
-    from them toward p_i (away along +x if p_i coincides too).
-    """
-    xi, yi = p_i
-    x1, y1 = p_s1
-    x2, y2 = p_s2
-    ex, ey = x2 - x1, y2 - y1
-    length = math.hypot(ex, ey)
-    if length < _TINY:
-        dx, dy = xi - x1, yi - y1
-        r = math.hypot(dx, dy)
-        if r < _TINY:
-            return x1 + d_u, y1
-        return x1 + d_u * dx / r, y1 + d_u * dy / r
-    nx, ny = -ey / length, ex / length                     # left normal of s1 -> s2
-    mx, my = 0.5 * (x1 + x2), 0.5 * (y1 + y2)
-    if nx * (xi - mx) + ny * (yi - my) < 0.0:
-        nx, ny = -nx, -ny
-    k = d_u / _SQRT3
-    return (xi + x1 + x2) / 3.0 + k * nx, (yi + y1 + y2) / 3.0 + k * ny
-
-
-class _Pt:
-    """A point in the robot's frame: range r, bearing a, Cartesian x, y (virtual: not a robot).
-    ``s``, ``c``, ``reached`` are _outside_group's scratch. The readings' points are a pool the app
-    refills each step (FishSchool._neighbours); none is kept past a step."""
-    __slots__ = ("r", "a", "x", "y", "virtual", "s", "c", "reached")
-
-    def __init__(self, r: float, a: float, virtual: bool = False) -> None:
-        self.r = r
-        self.a = a
-        self.x = r * math.cos(a)
-        self.y = r * math.sin(a)
-        self.virtual = virtual
-
-
-def _dist(p: _Pt, q: _Pt) -> float:
-    return math.hypot(p.x - q.x, p.y - q.y)
-
-
-def _second(s1: _Pt, pts: list[_Pt]) -> _Pt | None:
-    """s2 = argmin_j |p_s1 - p_j| + |p_j - p_i| over pts other than s1 (first in pts on a tie).
-    pts are sorted by range: once p_j's range alone reaches the best cost, no later p_j (its cost
-    is at least its range) can beat it, and the scan stops."""
-    best = None
-    best_c = _INF
-    hypot = math.hypot
-    x1, y1 = s1.x, s1.y
-    for p in pts:
-        r = p.r
-        if r >= best_c:
-            break
-        if p is s1:
-            continue
-        c = hypot(x1 - p.x, y1 - p.y) + r            # _dist(s1, p) + p.r
-        if c < best_c:
-            best, best_c = p, c
-    return best
 
 
 @register
@@ -101,41 +32,29 @@ class FishSchool(App):
     ROBOT_PARAMS = {"motor_lag_s": "motor_time_constant_s", "brake_mps2": "max_accel_mps2"}   # from the Geometry
 
     FORMATION_EDGE_PARAM = "d_u_m"        # the scenario's formation.edge_m is d_u
-    DEFAULTS: dict = {
+    DEFAULTS: dict = {                    # the reason behind each: docs/fish-school.md, Parameters
         # --- lattice and neighbour selection -------------------------------------------------
         "d_u_m": 0.6,                     # m, lattice spacing d_u (seed: "a uniform distance")
         "sensing_boundary_m": 3.0,        # m, SB: robots beyond it are ignored (ours; 5 d_u)
-        "virtual_distance_m": 1.2,        # m, d_v of the virtual point (ours; seed "adequate";
-                                          # > d_u so a leader with a robot behind still pulls)
-        "sector_half_rad": math.pi / 6,   # rad, half-width of A(G) and A(f_max) (ours; a 60 deg
-                                          # sector holds one first-ring lattice direction)
-        "lead_straight": True,            # a robot whose s1 is the virtual point drives straight at
-                                          # it (ours; seed: Algorithm-1 with an s2, whose side flips
-                                          # when the robot is on the line p_v - p_s2: a wiggle)
-        "goal_from_centroid": True,       # G is the goal's bearing from the centroid of this robot
-                                          # and the robots it sees within SB (ours; False: from
-                                          # the robot itself, the seed's reading)
-        "goal_arrival_m": 0.5,            # m, the goal is reached when it is this close to that
-                                          # point: no G (ours; 0 = never)
+        "virtual_distance_m": 1.2,        # m, d_v of the virtual point (ours; > d_u: a leader still pulls)
+        "sector_half_rad": math.pi / 6,   # rad, half-width of A(G) and A(f_max) (ours; 60 deg sector)
+        "lead_straight": True,            # a virtual s1 is driven at straight, no s2 (ours; seed: a wiggle)
+        "goal_from_centroid": True,       # G from the centroid of this robot and those it sees (ours)
+        "goal_arrival_m": 0.5,            # m, that centroid this close to the goal: no G (ours; 0 = never)
         # --- partition (geographic constraint) ----------------------------------------------
         "partition": True,                # seed 4.3 on/off (off: walls only via the safety layer)
-        "constraint_range_m": 1.5,        # m from the rim: an obstacle hit this close is a
-                                          # constraint ...
+        "constraint_range_m": 1.5,        # m from the rim: an obstacle hit this close is a constraint ...
         "constraint_fov_rad": 1.4,        # rad, ... if less than this from G (heading without G)
         "passage_min_width_m": 0.5,       # m, narrower openings are not passageways (0.36 m body)
         "passage_fov_rad": 2.0,           # rad, passages with a bisector farther from G are ignored
-                                          # (pi/2 measured: a robot at the wall beside the gap,
-                                          # with G along the wall, missed it and was left behind)
         # --- unification ------------------------------------------------------------------------
         "unification": True,              # seed 4.4 on/off
-        "group_range_frac": 1.2,          # 1, group links and D_u: closer than this * d_u
-                                          # (seed: D_u within d_u; 1.5 matches the groups metric)
+        "group_range_frac": 1.2,          # 1, group links and D_u: closer than this * d_u (seed: d_u)
         "unify_sweep_rad": math.radians(75.0),   # rad, sweep step (seed 60 deg + 15 deg tolerance)
         "unify_margin_rad": math.radians(20.0),  # rad, the group cone is widened by this each side
         "unify_sector_half_rad": math.pi / 2,    # rad, half-width of A(G) for UA (ours)
         # --- motion (ours) ----------------------------------------------------------------------
-        "speed_gain_per_s": 5.0,          # 1/s, v = gain * |u| before saturation (a follower of a
-                                          # leader at v_lead lags v_lead / gain: 0.036 m)
+        "speed_gain_per_s": 5.0,          # 1/s, v = gain * |u| before saturation
         "v_max_mps": 0.35,                # m/s, speed limit (the wheels allow 0.75)
         "v_lead_mps": 0.18,               # m/s, speed limit while s1 is a virtual point
         "turn_gain_per_s": 3.0,           # 1/s, omega = gain * heading error
@@ -147,27 +66,17 @@ class FishSchool(App):
         # --- safety (ours; the seed's robots are points) ------------------------------------
         "safety_m": 0.50,                 # m centre to centre, closer robots repel
         "safety_gain": 1.5,               # 1, metres of u per metre inside safety_m
-        "slide": 1.0,                     # 1, inside safety_m the part of u toward a robot is
-                                          # removed (scaled by closeness) and this fraction of it
-                                          # turned sideways: jammed robots slide past each other
-        "slide_along": True,              # slide on the side u already passes the robot on (its
-                                          # right on a tie); False: always to its right (a
-                                          # handed rule: a jammed crowd drifts one way)
-        "obstacle_range_m": 0.30,         # m from the rim: the part of u toward a closer obstacle
-                                          # hit is removed in proportion to closeness (no push)
+        "slide": 1.0,                     # 1, the share of u toward a close robot turned sideways
+        "slide_along": True,              # slide on the side u passes it on (False: always its right)
+        "obstacle_range_m": 0.30,         # m from the rim: u toward a closer hit is removed (no push)
         "obstacle_push_m": 0.10,          # m from the rim, closer obstacle hits also repel
         "obstacle_gain": 1.5,             # 1, metres of u per metre inside obstacle_push_m
         "clearance_m": 0.04,              # m, rim gap the speed governor keeps
-        "governor_share": 0.5,            # 1, share of the gap (minus clearance) to a robot that
-                                          # this robot's stopping distance may use (the other
-                                          # robot, running the same rule, may close the rest)
+        "governor_share": 0.5,            # 1, share of a robot gap the stopping distance may use
         "governor_wall_share": 0.9,       # 1, the same for an obstacle hit (walls do not move)
-        "governor_turn": True,            # the governor also checks the bearing after turning
-                                          # for lag + dt at the commanded rate
-        "motor_lag_s": 0.05,              # s, wheel-motor first-order lag (default: the robot's
-                                          # Geometry.motor_time_constant_s; AmigoBot 0.05)
-        "brake_mps2": 1.5,                # m/s^2, braking the wheels can do (default: the robot's
-                                          # Geometry.max_accel_mps2; AmigoBot 25 rad/s^2 * 0.06 m)
+        "governor_turn": True,            # also check the bearing after turning for lag + dt
+        "motor_lag_s": 0.05,              # s, motor lag (default: Geometry.motor_time_constant_s)
+        "brake_mps2": 1.5,                # m/s^2, braking (default: Geometry.max_accel_mps2)
         "proximity_robot_tol_m": 0.10,    # m, a beam hit this close to a robot body is that robot
         # --- jam escape (ours) ----------------------------------------------------------------
         "stall_kick": True,               # back off on a random arc when jammed
@@ -269,49 +178,10 @@ class FishSchool(App):
 
     # ------------------------------------------------------------------------------ sensing
     def _neighbours(self, obs: Observation) -> list[_Pt]:
-        """Valid readings as points, sorted by (range, bearing): every later choice and every
-        sum runs in this order, so the result does not depend on the order the sensor lists
-        its readings in. The points are the pool's, refilled."""
-        raw = []
-        append = raw.append
-        fmod = math.fmod
-        for nb in obs.neighbours:
-            r, a = nb.range_m, nb.bearing_rad
-            if 0.0 < r < _INF and -_INF < a < _INF:       # r > 0 and both finite
-                a = fmod(a + _PI, _TWO_PI)                # wrap_angle(a), inlined
-                if a <= 0.0:
-                    a += _TWO_PI
-                append((r, a - _PI))
-        raw.sort()
-        n = len(raw)
-        pool = self._pool
-        while len(pool) < n:
-            pool.append(_Pt(0.0, 0.0))
-        pts = pool[:n]
-        cos, sin = math.cos, math.sin
-        for p, (r, a) in zip(pts, raw):                   # as _Pt(r, a)
-            p.r = r
-            p.a = a
-            p.x = r * cos(a)
-            p.y = r * sin(a)
-        return pts
+        """Valid readings as the pool's points, sorted by (range, bearing) (control.sensing)."""
+        return points(obs.neighbours, self._pool)
 
-    @staticmethod
-    def _goal(obs: Observation) -> tuple[float, float] | None:
-        """The tracked goal (range, bearing): maximum 1/d^2, i.e. the nearest (seed eq. 2);
-        ties by bearing. None when no goal is in sight."""
-        best = None
-        for item in getattr(obs, "goals", None) or ():
-            try:
-                r, a = float(item[0]), float(item[1])
-            except (TypeError, ValueError, IndexError):
-                continue
-            if not (r >= 0.0 and math.isfinite(r) and math.isfinite(a)):
-                continue
-            key = (r, wrap_angle(a))
-            if best is None or key < best:
-                best = key
-        return best
+    _goal = staticmethod(nearest_goal)   # the tracked goal (range, bearing): max 1/d^2 (seed eq. 2)
 
     def _goal_seen(self, goal, pts: list[_Pt]) -> tuple[float, float] | None:
         """(range, bearing) of the goal from the point G is taken from: the robot itself, or
@@ -328,82 +198,18 @@ class FishSchool(App):
         gy = goal[0] * math.sin(goal[1]) - sy * k
         return math.hypot(gx, gy), math.atan2(gy, gx)
 
-    def _beam_trig(self, k: int) -> list[tuple[float, float, float]]:
-        """(alpha, cos alpha, sin alpha) of each of K beams, alpha = 2 pi b / K (kept per K)."""
-        trig = self._trig.get(k)
-        if trig is None:
-            trig = self._trig[k] = [(a, math.cos(a), math.sin(a)) for a in (_TWO_PI * b / k for b in range(k))]
-        return trig
-
     def _beams(self, obs: Observation, pts: list[_Pt]) -> list:
-        """Per beam: (alpha, rho, hx, hy, cos alpha, sin alpha) for an obstacle hit (rad, m from
-        the rim, hit point in m), None for an open beam (no hit, or a hit on a visible robot's
-        body). pts are sorted by range: only robots whose range is within the reach of the hit's
-        (plus a margin far above rounding) can be near it, a window found by bisection."""
-        prox = obs.proximity_m
-        k = len(prox)
-        pmax = obs.proximity_max_m
-        body = self._body
-        reach = abs(body + self._tol)
-        reach2 = reach ** 2                            # = (body + tol) ** 2
-        trig = self._beam_trig(k)
-        out: list = []
-        append = out.append
-        isfinite = math.isfinite
-        rs = None
-        n = len(pts)
-        for b in range(k):
-            rho = prox[b]
-            if not (rho < pmax) or not isfinite(rho):     # no hit (or NaN)
-                append(None)
-                continue
-            rho = max(rho, 0.0)
-            alpha, ca, sa = trig[b]
-            rh = body + rho
-            hx = rh * ca
-            hy = rh * sa
-            robot = False
-            if n:
-                if rs is None:
-                    rs = [p.r for p in pts]
-                # any robot within reach makes the beam open: first those at least as far as the
-                # hit (where the body it hit has its centre), then the nearer ones
-                mid = bisect_left(rs, rh)
-                hi = rh + reach + _PRUNE_M
-                for j in range(mid, n):
-                    p = pts[j]
-                    if p.r > hi:
-                        break
-                    if (hx - p.x) ** 2 + (hy - p.y) ** 2 < reach2:
-                        robot = True
-                        break
-                if not robot:
-                    for j in range(bisect_left(rs, rh - reach - _PRUNE_M, 0, mid), mid):
-                        p = pts[j]
-                        if (hx - p.x) ** 2 + (hy - p.y) ** 2 < reach2:
-                            robot = True
-                            break
-            append(None if robot else (alpha, rho, hx, hy, ca, sa))
-        return out
+        """Per beam (alpha, rho, hx, hy, cos alpha, sin alpha) of an obstacle hit, or None for an
+        open beam (no hit, or a hit on a visible robot's body): control.sensing.open_beams."""
+        return open_beams(obs.proximity_m, obs.proximity_max_m, self._body, self._tol, pts, self._trig)
 
     # ---------------------------------------------------------------------------- selection
     def _virtual(self, direction: float) -> _Pt:
         return _Pt(self._dv, direction, virtual=True)
 
-    def _in_sector(self, pts: list[_Pt], direction: float, half: float) -> list[_Pt]:
-        return [p for p in pts if abs(wrap_angle(p.a - direction)) <= half]
+    _in_sector = staticmethod(in_sector)
+    _first_in_sector = staticmethod(first_in_sector)
 
-    @staticmethod
-    def _first_in_sector(pts: list[_Pt], direction: float, half: float) -> _Pt | None:
-        """_in_sector(...)[0], or None when it is empty."""
-        fmod = math.fmod
-        for p in pts:
-            a = fmod(p.a - direction + _PI, _TWO_PI)       # abs(wrap_angle(p.a - direction)) <= half
-            if a <= 0.0:
-                a += _TWO_PI
-            if abs(a - _PI) <= half:
-                return p
-        return None
 
     def _constraint(self, beams, ref: float) -> bool:
         for hit in beams:
@@ -413,186 +219,13 @@ class FishSchool(App):
         return False
 
     def _passage(self, beams, ref: float, w_open: float) -> float | None:
-        """Direction (rad) of the maximum-favourite passageway, or None when none is seen.
-
-        A passageway is a run of open beams between two obstacle hits spanning at most pi (an
-        opening the robot can measure; wider runs are open space, not a passage). Its width is
-        w = min(|h_a - h_b|, w_open), its centre lies on the run's bisector at the mean hit
-        range d, and |f| = w / d^2 (seed eq. 1). Only passages at least passage_min_width_m
-        wide and within passage_fov_rad of ref compete; ties go to the one nearer to ref.
-        """
-        k = len(beams)
-        hits = [b for b in range(k) if beams[b] is not None]
-        if not hits or len(hits) == k:
-            return None
-        step = _TWO_PI / k
-        body = self._body
-        best = None                                  # (-|f|, |offset|, direction)
-        start = hits[0]
-        b = start
-        while True:                                  # walk the ring once, hit to hit
-            nxt = (b + 1) % k
-            run = 0
-            while beams[nxt] is None:
-                run += 1
-                nxt = (nxt + 1) % k
-            span = (run + 1) * step
-            if run and span <= math.pi + 1e-9:
-                ha, hb = beams[b], beams[nxt]
-                w = min(math.hypot(ha[2] - hb[2], ha[3] - hb[3]), w_open)
-                d = body + 0.5 * (ha[1] + hb[1])
-                direction = wrap_angle(ha[0] + 0.5 * span)
-                off = abs(wrap_angle(direction - ref))
-                if w >= self._w_min and off <= self._p_fov:
-                    key = (-w / (d * d), off, direction)
-                    if best is None or key < best:
-                        best = key
-            b = nxt
-            if b == start:
-                break
-        return None if best is None else best[2]
-
-    def _sweep_from(self, du: list[_Pt], ref: _Pt, sense: float) -> tuple[float, _Pt]:
-        """Seed 4.4 sweep (sense -1 clockwise, +1 counter-clockwise): total turn and last hit."""
-        cur = ref
-        total = 0.0
-        avail = [q for q in du if q is not ref]           # not yet used, in du's order
-        sweep = self._sweep
-        fmod = math.fmod
-        while total < _TWO_PI:
-            nxt = None
-            nxt_d = 0.0
-            at = -1
-            ca = cur.a
-            for i, q in enumerate(avail):
-                d = fmod(sense * (q.a - ca) + _FOUR_PI, _TWO_PI)
-                if 0.0 < d <= sweep and d > nxt_d:
-                    nxt, nxt_d, at = q, d, i
-            if nxt is None:
-                break
-            del avail[at]
-            total += nxt_d
-            cur = nxt
-        return total, cur
-
-    def _outside_group(self, pts: list[_Pt], g: float | None) -> tuple[list[_Pt], list[_Pt]]:
-        """(D_u, the candidates of UA before the cone test): D_u = the robots closer than the
-        group range; the candidates = the visible robots not connected to this robot by links
-        shorter than the group range (its own group, computed from its own readings: its local
-        view of its group), within unify_sector_half_rad of G when there is a G, in pts order.
-
-        A breadth-first search from D_u over the robots not reached yet, the link test
-        (x_p - x_q)^2 + (y_p - y_q)^2 < range^2 made only between robots in neighbouring cells of
-        a grid a little coarser than the range (robots two cells apart are farther than the
-        range: the test would fail); it stops early once no robot of the sector is left unreached
-        (the others cannot be candidates). The group, a connected component, does not depend on
-        the order of the search. ``q.s``: in the sector and not reached yet."""
-        gr = self._g_range
-        group = []
-        rest = []
-        for p in pts:
-            if p.r < gr:
-                group.append(p)
-            else:
-                rest.append(p)
-        n_du = len(group)
-        if g is None:
-            for q in rest:
-                q.s = True
-            need = len(rest)
-        else:
-            half = self._u_sector
-            fmod = math.fmod
-            need = 0
-            for q in rest:
-                a = fmod(q.a - g + _PI, _TWO_PI)            # abs(wrap_angle(q.a - g)) <= half
-                if a <= 0.0:
-                    a += _TWO_PI
-                q.s = inside = abs(a - _PI) <= half
-                need += inside
-        if need and n_du:                                   # n_du > 0: the range is > 0
-            gr2 = gr * gr
-            inv = 1.0 / (gr * _CELL_MARGIN)                 # cells per metre
-            floor = math.floor
-            r_max = pts[-1].r                               # sorted: |x|, |y| <= r <= r_max
-            lo = floor(-r_max * inv) - 1                    # a margin of one empty cell all round
-            rows = floor(r_max * inv) - lo + 2
-            if rows * rows > _GRID_MAX_CELLS_PER_PT * len(pts) + 64:
-                return self._outside_group_scan(group, n_du, rest, need, gr2)
-            grid: list = [None] * (rows * rows)
-            for p in group:
-                p.c = (floor(p.x * inv) - lo) * rows + (floor(p.y * inv) - lo)
-            for q in rest:
-                q.c = c = (floor(q.x * inv) - lo) * rows + (floor(q.y * inv) - lo)
-                q.reached = False
-                cell = grid[c]
-                if cell is None:
-                    grid[c] = [q]
-                else:
-                    cell.append(q)
-            r1, r0, r_1 = rows + 1, rows, rows - 1
-            k = 0
-            while need and k < len(group):
-                p = group[k]
-                k += 1
-                px, py = p.x, p.y
-                b = p.c
-                for cell in (grid[b - r1], grid[b - r0], grid[b - r_1], grid[b - 1], grid[b],
-                             grid[b + 1], grid[b + r_1], grid[b + r0], grid[b + r1]):
-                    if cell is not None:
-                        for q in cell:
-                            if not q.reached and (px - q.x) ** 2 + (py - q.y) ** 2 < gr2:
-                                q.reached = True
-                                group.append(q)
-                                need -= q.s
-                                q.s = False
-        return group[:n_du], ([q for q in rest if q.s] if need else [])
-
-    @staticmethod
-    def _outside_group_scan(group: list[_Pt], n_du: int, rest: list[_Pt], need: int,
-                            gr2: float) -> tuple[list[_Pt], list[_Pt]]:
-        """_outside_group's search without the grid (readings spread too far for one): each
-        reached robot tests every robot not reached yet."""
-        k = 0
-        while need and k < len(group):
-            p = group[k]
-            k += 1
-            px, py = p.x, p.y
-            keep = []
-            for q in rest:
-                if (px - q.x) ** 2 + (py - q.y) ** 2 < gr2:
-                    group.append(q)
-                    need -= q.s
-                    q.s = False
-                else:
-                    keep.append(q)
-            rest = keep
-        return group[:n_du], ([q for q in rest if q.s] if need else [])
+        """Direction (rad) of the maximum-favourite passageway (seed eq. 1), or None."""
+        return passage(beams, ref, w_open, self._body, self._w_min, self._p_fov)
 
     def _unification(self, pts: list[_Pt], g: float | None) -> tuple[_Pt, _Pt | None] | None:
         """(s1, s2) of the unification rule, or None when UA is empty."""
-        du, others = self._outside_group(pts, g)
-        if not others:
-            return None
-        if not du:
-            return others[0], _second(others[0], pts)
-        if g is None:
-            ref = du[0]
-        else:
-            ref = min(du, key=lambda p: (abs(wrap_angle(p.a - g)), p.r, p.a))
-        cw, rn = self._sweep_from(du, ref, -1.0)
-        ccw, ln = self._sweep_from(du, ref, 1.0)
-        span = cw + ccw
-        if span >= _TWO_PI - self._sweep:
-            return None                                   # surrounded by its group
-        lo = rn.a - self._margin
-        width = span + 2.0 * self._margin
-        ua = [p for p in others if math.fmod(p.a - lo + 4.0 * math.pi, _TWO_PI) > width]
-        if not ua:
-            return None
-        s1 = ua[0]
-        s2 = rn if _dist(s1, rn) + rn.r <= _dist(s1, ln) + ln.r else ln
-        return s1, s2
+        return unification(pts, g, self._g_range, self._u_sector, self._sweep, self._margin)
+
 
     def _select(self, pts: list[_Pt], goal, beams,
                 obs_max: float) -> tuple[str, _Pt | None, _Pt | None]:
@@ -707,17 +340,10 @@ class FishSchool(App):
         return max(-abs(w), min(abs(w), wm)) if w * wm > 0.0 else 0.0
 
     def _govern(self, v: float, pts: list[_Pt], beams, dt: float, w: float = 0.0) -> float:
-        """Speed governor with a braking model [OURS]. Moving at speed s, the robot commanded
-        now and told to stop at the next tick travels at most
-
-            s (lag + dt) + s^2 / (2 a)          (lag = motor_lag_s, a = brake_mps2)
-
-        toward what lies ahead of its motion; that must fit in governor_share of the gap
-        (minus clearance_m) to each robot ahead (the other robot, running the same rule, may
-        close its own share) and governor_wall_share of the gap to each obstacle hit, both
-        divided by the cosine c between the motion and the bearing (the larger of c now and c
-        after turning at w for lag + dt). s is the larger of the command and the measured wheel
-        speed: when the measured speed already exceeds the limit, the command is 0 (brake)."""
+        """Speed governor with a braking model [OURS]: the stopping distance s (lag + dt) +
+        s^2 / (2 a) must fit in governor_share of the gap to each robot ahead and
+        governor_wall_share of the gap to each obstacle hit, over the cosine c of the bearing
+        (now or after turning at w); measured faster than that: 0 (brake). docs/fish-school.md."""
         if dt <= 0.0 or v == 0.0:
             return v
         sgn = 1.0 if v > 0.0 else -1.0
