@@ -11,10 +11,12 @@ import operator
 
 from ..app import App, Command, Observation, radio_items, register
 from ..control import TWO_PI, beam_trig, formation, reverse_gear, wrap_angle
-from ..control.avoid import hits_robot, keep_right
+from ..control.avoid import keep_right, obstacle_term
 from ..control.consensus import majority, mirror_pull, total_energy, turn_sign
-from ..control.drive import capped_wheels, slew, twist
-from ..control.radio import _ENERGY, _ENERGY_VOTE, encode_energy
+from ..control.drive import capped_wheels, govern_gaps, slew, twist
+from ..control.formation import target_pull
+from ..control.radio import encode_energy, ingest_energies
+from ..control.sensing import first_goal
 from ..params import ANY, NON_NEGATIVE, POSITIVE, UNIT, ParamSpec, between
 
 _TINY = 1e-12
@@ -30,19 +32,16 @@ class RfPolygon(App):
     """Seed 000 Robot Frame formation control of a regular n-gon (see the module docstring)."""
     name = "rf-polygon"
 
-    DEFAULTS: dict = {
+    DEFAULTS: dict = {                  # the target's: docs/rf-polygon.md, Target parameters
         # --- formation (1.) ---------------------------------------------------------------
         "edge_m": 1.0,                  # m, adjacent edge length d (seed: 50 cells)
-        "tension_k": 1.0,               # 1/m^2 (energy per m^2), k of E = k (r - d)^2; seed
-                                        # k = 500 in cells: only k * speed_gain matters here
+        "tension_k": 1.0,               # 1/m^2, k of E = k (r - d)^2 (only k * speed_gain matters)
         # --- heading and speed (8.) -------------------------------------------------------
         "heading_mode": "vector",       # "vector" (ours: sum of vectors) | "angle_sum" (seed eq. 61)
-        "speed_law": "gradient",        # "gradient" (ours: v = g |u| cos e) |
-                                        # "energy" (seed eq. 57/60: v = min(g_E E, v_max) cos e)
+        "speed_law": "gradient",        # "gradient" (ours: g |u| cos e) | "energy" (seed eq. 57/60)
         "speed_gain_per_s": 1.5,        # 1/s, g of the gradient law (u in m when k = 1)
         "energy_speed_gain": 2.0,       # 1/(m s), g_E of the energy law
-        "v_max_frac": 0.6,              # 1, speed limit / geometry.max_speed_mps (the seed's
-                                        # s_max; headroom for the wheels to turn)
+        "v_max_frac": 0.6,              # 1, speed limit (the seed's s_max) / geometry.max_speed_mps
         "turn_gain_per_s": 3.0,         # 1/s, omega = turn_gain * wrapped heading error
         "omega_max_rad_s": 2.5,         # rad/s, turn-rate limit (the wheels allow 5.4)
         "turn_full_norm_m": 0.01,       # m, below this |u| the turn rate is scaled by |u| / it
@@ -53,17 +52,13 @@ class RfPolygon(App):
         "safety_k": 1.0,                # 1/m^2, k_s of that repulsion (loop gain 2 k_s g dt < 1)
         "keep_right": 1.0,              # 1, fraction of the blocked approach turned sideways
         "clearance_m": 0.04,            # m, rim-to-rim gap the speed governor keeps
-        "governor_share": 0.5,          # 1, fraction of a gap this robot may use up (the other
-                                        # robot has the other half)
-        "wheel_accel_rad_s2": 25.0,     # rad/s^2, slew limit of the wheel set-points this app
-                                        # commands; the governor brakes at this * wheel radius
-        "brake_lag_s": 0.15,            # s, added to the control period before braking counts: the
-                                        # motor lag (0.05) and margin for turning toward the gap
+        "governor_share": 0.5,          # 1, fraction of a gap this robot may use up (the other half)
+        "wheel_accel_rad_s2": 25.0,     # rad/s^2, wheel set-point slew limit; braking: this * radius
+        "brake_lag_s": 0.15,            # s, added to the period before braking counts (motor lag + margin)
         # --- obstacles (4., seed eqs. 39-40, Table 2) ---------------------------------------
         "obstacle_range_m": 0.36,       # m from the rim, R (seed: 3 robot radii from the centre)
         "obstacle_collision_m": 0.10,   # m from the rim, Table 2 "collision" below this
-        "obstacle_k": 5.0,              # 1/m^2, k_o (ours; the seed uses k, but its robots are
-                                        # points and its obstacle term had its own angle)
+        "obstacle_k": 5.0,              # 1/m^2, k_o (ours; the seed's point robots use k)
         "proximity_ignore_robots": True,  # a beam hit on a visible robot's body is no obstacle
         "proximity_robot_tol_m": 0.10,  # m, tolerance of that attribution
         # --- false-formation avoidance (2., 3., 7.) -----------------------------------------
@@ -90,16 +85,11 @@ class RfPolygon(App):
         # --- target input (9., seed eqs. 59-61, Table 2) -------------------------------------
         "target": False,                # [SEED] move: steer toward goal beacon 0 (obs.goals[0])
         "target_k": 0.3,                # 1/m^2, k_t of E_t = k_t rho^2 [INF form, OURS value]
-        "target_ramp_m": 1.0,           # m, rho = clip(r_ref - r_0, 0, this): constant pull
-                                        # k_t * this beyond r_0 + this [OURS]
-        "target_speed_gain_per_s": 0.75,  # 1/s, g of the gradient law while the target is on
-                                        # [OURS: 1.5 limit-cycles when moving, with motor lag]
-        "target_heading": "centroid",   # pull direction: "centroid" = from the centroid of this
-                                        # robot and those it sees [OURS] | "own" = phi_it [SEED]
-        "target_ref": "front",          # r_ref: "front" = the smallest range to the target of
-                                        # this robot and those it sees [OURS] | "own" = r_it [SEED]
-        "target_stop_m": 0.6,           # m, r_0 of "front": the nearest robot centre stops this
-                                        # far from the target [OURS]
+        "target_ramp_m": 1.0,           # m, rho = clip(r_ref - r_0, 0, this) [OURS]
+        "target_speed_gain_per_s": 0.75,  # 1/s, g of the gradient law while the target is on [OURS]
+        "target_heading": "centroid",   # pull direction: "centroid" [OURS] | "own" = phi_it [SEED]
+        "target_ref": "front",          # r_ref: "front" [OURS] | "own" = r_it [SEED]
+        "target_stop_m": 0.6,           # m, r_0 of "front": the nearest robot stops this far [OURS]
         "target_standoff_margin_m": 0.3,  # m, r_0 of "own" = circumradius(n, d) + this [OURS]
     }
     PARAMS = ParamSpec(name, DEFAULTS, choices=_CHOICES, ranges={
@@ -153,6 +143,7 @@ class RfPolygon(App):
         self._k_o = float(p["obstacle_k"])
         self._ignore_robots = bool(p["proximity_ignore_robots"])
         self._rob_reach = self._body + float(p["proximity_robot_tol_m"])
+        self._reach2 = self._rob_reach * self._rob_reach
         self._timeout = float(p["radio_timeout_s"])
         # 9. target input (off by default: the seed's move = 0).
         self._target = bool(p["target"])
@@ -194,18 +185,7 @@ class RfPolygon(App):
 
         # 7. stall kick.
         self._kick_on = avoidance and bool(p["stall_kick"]) and n >= 3
-        self._kick_stall = float(p["kick_stall_s"])
-        self._kick_frac = float(p["kick_progress_frac"])
-        err = float(p["kick_error_frac"]) * d
-        self._kick_e_min = self._k * len(formation.polygon_edges(n)) * err * err
-        self._kick_len = float(p["kick_s"])
-        self._kick_w = float(p["kick_omega_frac"]) * self._w_max
-        self._e_ref = -1.0                             # E_tot at the last progress (< 0: none)
-        self._t_ref = 0.0
-        self._kick_until = -math.inf
-        self._kick_v = 0.0
-        self._kick_omega = 0.0
-        self.kicks = 0                                 # kicks so far
+        self.kick = formation.StallKick(p, n, d, self._k, self._v_max, self._w_max)
 
         # Scratch buffers, grown on demand and never shrunk: neighbours in body-frame
         # Cartesian coordinates, governor constraints (cos of the direction, gap), beam cosines.
@@ -228,22 +208,32 @@ class RfPolygon(App):
         self.target_active = False                     # the target input was on this tick (9.)
         self.u_target = (0.0, 0.0)                     # its vector (0.5 move grad E_t), own frame
 
+    @property
+    def kicks(self) -> int:
+        """Stall kicks so far (telemetry)."""
+        return self.kick.count
+
     # ------------------------------------------------------------------------------------
     def step(self, obs: Observation) -> Command:
         self._tick += 1
         t_s = obs.t_s
         dt = obs.dt_s if obs.dt_s > 0.0 else 0.0
-        self._ingest_radio(obs)
+        ingest_energies(radio_items(obs.radio, self.n_robots, self.robot_id),      # 6.
+                        self._rx_e, self._rx_s, self._rx_t, t_s)
         self._reserve(len(obs.neighbours), len(obs.proximity_m))
         valid, inside, terms = self._robots(obs)
-        obs_x, obs_y, e_obs, rho_min, n_gv = self._obstacles(obs, valid)
+        obs_x, obs_y, e_obs, rho_min, n_gv = obstacle_term(                      # 4.
+            obs.proximity_m, obs.proximity_max_m, self._R, self._k_o, self._clear, self._body,
+            self._reach2, self._beam_c, self._beam_s, self._nb_x, self._nb_y, valid,
+            self._ignore_robots, self._gv_c, self._gv_gap)
         mode, rx, ry, e_act = self._switch(terms, e_obs, rho_min)
 
         # Target input (9.): only when no obstacle is seen (Table 2).
         tgt_x = tgt_y = tgt_phi = 0.0
         tgt_on = False
         if self._target and mode == MODE_FREE:
-            tgt = self._target_pull(obs, valid)
+            tgt = target_pull(first_goal(obs), self._nb_x, self._nb_y, valid, self._t_front,
+                              self._t_centroid, self._t_r0, self._t_ramp, self._k_t)
             if tgt is not None:
                 tgt_x, tgt_y, tgt_phi, e_t = tgt
                 e_act += e_t
@@ -279,11 +269,12 @@ class RfPolygon(App):
         e_local = terms[8] + terms[9] + terms[10]
         e_tot = total_energy(e_local, self._rx_e, self._rx_t, t_s - self._timeout)
         self.avoid.update(e_tot, inside, dt, adapt=self._links)
-        if self._kick_on and self._stalled(t_s, e_tot, mode):
-            self._start_kick(t_s)
+        kick = self.kick
+        if self._kick_on and kick.stalled(t_s, e_tot, mode == MODE_FREE):
+            kick.start(t_s, self.rng)
 
-        if t_s < self._kick_until:
-            v, w = self._kick_v, self._kick_omega
+        if t_s < kick.until:
+            v, w = kick.v, kick.omega
         else:
             v, w = self._steer(ux, uy, rx, ry, obs_x, obs_y, tgt_phi if tgt_on else None, e_act)
         v, w = self._drive(v, w, n_gv, dt)
@@ -384,40 +375,6 @@ class RfPolygon(App):
             return MODE_OBSTACLE, adj_x + tmp_x, adj_y + tmp_y, e_adj + e_tmp + e_obs
         return MODE_COLLISION, 0.0, 0.0, e_obs
 
-    def _target_pull(self, obs: Observation, valid: int) -> tuple[float, float, float, float] | None:
-        """The target input of 9.: (pull x, pull y, its direction phi, 0.5 move E_t), or None
-        without a target this tick or inside r_0."""
-        goal = self._goal0(obs)
-        if goal is None:
-            return None
-        r_ref, tgt_phi = goal
-        nb_x, nb_y = self._nb_x, self._nb_y
-        if self._t_front or self._t_centroid:
-            gx = r_ref * math.cos(tgt_phi)             # the target in this robot's frame
-            gy = r_ref * math.sin(tgt_phi)
-            if self._t_front:                          # the nearest robot's range to the target
-                for q in range(valid):
-                    rq = math.hypot(nb_x[q] - gx, nb_y[q] - gy)
-                    if rq < r_ref:
-                        r_ref = rq
-            if self._t_centroid and valid:             # bearing of the target from the centroid
-                cx = cy = 0.0
-                for q in range(valid):
-                    cx += nb_x[q]
-                    cy += nb_y[q]
-                cx /= valid + 1
-                cy /= valid + 1
-                if math.hypot(gx - cx, gy - cy) > _TINY:
-                    tgt_phi = math.atan2(gy - cy, gx - cx)
-        rho = r_ref - self._t_r0
-        if not rho > 0.0:
-            return None
-        if rho > self._t_ramp:
-            rho = self._t_ramp
-        pull = self._k_t * rho                         # 0.5 move |grad E_t| = 0.5 * 2 k_t rho
-        return (pull * math.cos(tgt_phi), pull * math.sin(tgt_phi), tgt_phi,
-                0.5 * self._k_t * rho * rho)           # 0.5 move E_t (seed eq. 60)
-
     def _turn(self) -> int:
         """sigma_i of 3.: which way the ring i-1, i, i+1 turns (0 without both neighbours)."""
         if self._pv is None or self._nx is None:
@@ -454,12 +411,13 @@ class RfPolygon(App):
 
     def _drive(self, v: float, w: float, n_gv: int, dt: float) -> tuple[float, float]:
         """The governor and the wheel slew limit of 5.; stores and returns the twist sent."""
+        lag = dt + self._brake_lag
         if v != 0.0 and n_gv:
-            v = self._govern(v, n_gv, dt)
+            v = govern_gaps(v, self._gv_c, self._gv_gap, n_gv, self._share, self._brake, lag)
         wl, wr = self._slew(v, w, dt)
         v = 0.5 * self._r_w * (wl + wr)
         if v != 0.0 and n_gv:
-            cap = self._govern(v, n_gv, dt)
+            cap = govern_gaps(v, self._gv_c, self._gv_gap, n_gv, self._share, self._brake, lag)
             if abs(cap) < abs(v) - 1e-9:
                 # Still closing in faster than the braking curve allows (the slew kept the
                 # old speed): spend the whole slew budget on braking, keep the old turn rate.
@@ -483,89 +441,6 @@ class RfPolygon(App):
             self._beam_k = kb
             self._beam_c, self._beam_s = beam_trig(kb)
 
-    def _obstacles(self, obs: Observation, valid: int) -> tuple[float, float, float, float, int]:
-        """Obstacle term of 4.: (u_obs x, u_obs y, E_obs, closest obstacle rim distance or inf,
-        number of governor constraints). Appends obstacle hits to the governor buffers after
-        the ``valid`` robot entries."""
-        prox = obs.proximity_m
-        n_gv = valid
-        ox = oy = e_obs = 0.0
-        rho_min = math.inf
-        if not prox:
-            return ox, oy, e_obs, rho_min, n_gv
-        lim = self._R
-        pmax = obs.proximity_max_m
-        if 0.0 < pmax < lim:
-            lim = pmax
-        bc = self._beam_c
-        bs = self._beam_s
-        body = self._body
-        reach2 = self._rob_reach * self._rob_reach
-        nb_x = self._nb_x
-        nb_y = self._nb_y
-        k_o = self._k_o
-        R = self._R
-        for b, rho in enumerate(prox):
-            if not rho < lim:                          # no hit (also rejects NaN)
-                continue
-            if rho < 0.0:
-                rho = 0.0
-            if self._ignore_robots and valid:
-                hx = (body + rho) * bc[b]
-                hy = (body + rho) * bs[b]
-                if hits_robot(hx, hy, nb_x, nb_y, valid, reach2):
-                    continue
-            err = rho - R
-            ox += 2.0 * k_o * err * bc[b]
-            oy += 2.0 * k_o * err * bs[b]
-            e_obs += k_o * err * err
-            if rho < rho_min:
-                rho_min = rho
-            self._gv_c[n_gv] = bc[b]
-            self._gv_gap[n_gv] = rho - self._clear
-            n_gv += 1
-        return ox, oy, e_obs, rho_min, n_gv
-
-    @staticmethod
-    def _goal0(obs: Observation) -> tuple[float, float] | None:
-        """Goal beacon 0, the first entry of obs.goals, as (range m, bearing rad); None when
-        there is none or it is malformed (a later beacon is not used instead)."""
-        goals = obs.goals
-        if not goals:
-            return None
-        try:
-            r = float(goals[0][0])
-            a = float(goals[0][1])
-        except (TypeError, ValueError, IndexError):
-            return None
-        if not (r >= 0.0 and math.isfinite(r) and math.isfinite(a)):
-            return None
-        return r, a
-
-    def _govern(self, v: float, count: int, dt: float) -> float:
-        """Speed governor of 5.: the closing speed w toward any gap must allow a stop within
-        governor_share of it, after driving one period plus the motor lag L at w:
-        w L + w^2 / (2 a) <= share * gap, i.e. w <= a (sqrt(L^2 + 2 share gap / a) - L)."""
-        sgn = 1.0 if v > 0.0 else -1.0
-        lim = abs(v)
-        cs = self._gv_c
-        gaps = self._gv_gap
-        share = self._share
-        a = self._brake
-        lag = dt + self._brake_lag
-        lag2, sqrt = lag * lag, math.sqrt
-        for q in range(count):
-            c = cs[q] * sgn                            # closing speed per unit |v|
-            if c > 1e-9:
-                gap = gaps[q]
-                if gap > 0.0:                          # control.drive.stop_speed, inlined
-                    allowed = a * (sqrt(lag2 + 2.0 * share * gap / a) - lag) / c
-                else:
-                    allowed = 0.0
-                if allowed < lim:
-                    lim = allowed
-        return sgn * lim
-
     def _slew(self, v: float, w: float, dt: float) -> tuple[float, float]:
         """Wheel set-points (left, right) rad/s for the twist (v, w): capped at the top wheel
         speed keeping the curvature, then moved from the last ones by at most
@@ -575,27 +450,6 @@ class RfPolygon(App):
             wl, wr = slew(wl, wr, self._wl, self._wr, self._wheel_acc * dt)
         return wl, wr
 
-    def _ingest_radio(self, obs: Observation) -> None:
-        """Store the latest (energy, vote) per source; ignore anything malformed (6.)."""
-        # control.radio.decode_energy, inlined (a call per message a tick: 7 % of the robot's time)
-        rx_e, rx_s, rx_t, t_s = self._rx_e, self._rx_s, self._rx_t, obs.t_s
-        unpack_ev, unpack_e, isfinite = _ENERGY_VOTE.unpack, _ENERGY.unpack, math.isfinite
-        for src, payload in radio_items(obs.radio, self.n_robots, self.robot_id):
-            size = len(payload)
-            if size == 5:
-                val, sig = unpack_ev(payload)
-                if sig not in (-1, 0, 1):
-                    continue
-            elif size == 4:
-                val = unpack_e(payload)[0]
-                sig = 0
-            else:
-                continue
-            if val >= 0.0 and isfinite(val):
-                rx_e[src] = val
-                rx_s[src] = sig
-                rx_t[src] = t_s
-
     def _vote(self, t_s: float) -> int:
         """Majority of this robot's last broadcast vote and the fresh received votes; a tie
         goes to the vote of the lowest id that has one; 0 if nobody votes."""
@@ -604,25 +458,3 @@ class RfPolygon(App):
         rx_s, rx_t = self._rx_s, self._rx_t
         return majority(self.sigma if j == me else (rx_s[j] if rx_t[j] >= cutoff else 0)
                         for j in range(self.n_robots))
-
-    def _stalled(self, t_s: float, e_tot: float, mode: str) -> bool:
-        """True when a kick should start (7.)."""
-        if t_s < self._kick_until:
-            return False
-        ref = self._e_ref
-        if ref < 0.0 or e_tot > ref or e_tot < (1.0 - self._kick_frac) * ref:
-            self._e_ref = e_tot                        # progress (or a rise): restart the window
-            self._t_ref = t_s
-            return False
-        if t_s - self._t_ref >= self._kick_stall and e_tot > self._kick_e_min and mode == MODE_FREE:
-            self._e_ref = -1.0                         # the window restarts after the kick
-            return True
-        return False
-
-    def _start_kick(self, t_s: float) -> None:
-        rng = self.rng
-        sign = 1.0 if rng.random() < 0.5 else -1.0
-        self._kick_v = sign * self._v_max * (0.5 + 0.5 * rng.random())
-        self._kick_omega = (2.0 * rng.random() - 1.0) * self._kick_w
-        self._kick_until = t_s + self._kick_len
-        self.kicks += 1

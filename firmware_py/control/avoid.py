@@ -41,3 +41,41 @@ def hits_robot(hx: float, hy: float, nb_x: list, nb_y: list, count: int, reach2:
         if dx * dx + dy * dy < reach2:
             return True
     return False
+
+
+def obstacle_term(prox, pmax: float, R: float, k_o: float, clear: float, body: float,
+                  reach2: float, bc: list, bs: list, nb_x: list, nb_y: list, valid: int,
+                  ignore_robots: bool, gv_c: list, gv_gap: list) -> tuple[float, float, float, float, int]:
+    """Seed 000's obstacle term (docs/rf-polygon.md 4.) from the proximity ring (beam b along
+    (bc[b], bs[b])): the hits closer than R (and the ring's range) to the rim, a hit within
+    sqrt(reach2) of one of the ``valid`` robots seen being no obstacle when ``ignore_robots``.
+    Returns (u_obs x, u_obs y, E_obs, closest hit's rim distance or inf, number of governor
+    constraints); appends each hit (cosine, gap - clear) to gv_c, gv_gap after the robots'."""
+    n_gv = valid
+    ox = oy = e_obs = 0.0
+    rho_min = math.inf
+    if not prox:
+        return ox, oy, e_obs, rho_min, n_gv
+    lim = R
+    if 0.0 < pmax < lim:
+        lim = pmax
+    for b, rho in enumerate(prox):
+        if not rho < lim:                          # no hit (also rejects NaN)
+            continue
+        if rho < 0.0:
+            rho = 0.0
+        if ignore_robots and valid:
+            hx = (body + rho) * bc[b]
+            hy = (body + rho) * bs[b]
+            if hits_robot(hx, hy, nb_x, nb_y, valid, reach2):
+                continue
+        err = rho - R
+        ox += 2.0 * k_o * err * bc[b]
+        oy += 2.0 * k_o * err * bs[b]
+        e_obs += k_o * err * err
+        if rho < rho_min:
+            rho_min = rho
+        gv_c[n_gv] = bc[b]
+        gv_gap[n_gv] = rho - clear
+        n_gv += 1
+    return ox, oy, e_obs, rho_min, n_gv

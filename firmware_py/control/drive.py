@@ -175,3 +175,24 @@ def unicycle_step(q, dt: float) -> tuple[float, float, float, float, float]:
     x, y, th, v, w = q
     mid = th + 0.5 * w * dt
     return (x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), wrap_angle(th + w * dt), v, w)
+
+
+def govern_gaps(v: float, cs: list, gaps: list, count: int, share: float, a: float,
+                lag: float) -> float:
+    """The braking governor over ``count`` constraints (cs[q]: the cosine of constraint q's
+    direction to the motion ahead, gaps[q]: its gap, m): v capped so that the closing speed
+    toward each gap still stops within ``share`` of it (stop_speed, inlined in the loop)."""
+    sgn = 1.0 if v > 0.0 else -1.0
+    lim = abs(v)
+    lag2, sqrt = lag * lag, math.sqrt
+    for q in range(count):
+        c = cs[q] * sgn                            # closing speed per unit |v|
+        if c > 1e-9:
+            gap = gaps[q]
+            if gap > 0.0:                          # stop_speed, inlined
+                allowed = a * (sqrt(lag2 + 2.0 * share * gap / a) - lag) / c
+            else:
+                allowed = 0.0
+            if allowed < lim:
+                lim = allowed
+    return sgn * lim

@@ -185,3 +185,86 @@ class ActivationDistance:
             da = self.a / self.b
             self.d_a = da if da > self.floor else self.floor
         self.e_prev = e_tot
+
+
+class StallKick:
+    """rf-polygon's random stall kick (docs/rf-polygon.md 7.): when E_tot has not fallen by
+    kick_progress_frac within kick_stall_s (and is above the energy of an RMS edge error of
+    kick_error_frac * d, in free mode), drive an arc for kick_s at a random speed in +-(0.5..1)
+    v_max and a turn rate uniform in +-kick_omega_frac * omega_max."""
+
+    __slots__ = ("stall", "frac", "e_min", "length", "w_max", "v_max",
+                 "e_ref", "t_ref", "until", "v", "omega", "count")
+
+    def __init__(self, p: dict, n: int, d: float, k: float, v_max: float, omega_max: float):
+        self.stall = float(p["kick_stall_s"])
+        self.frac = float(p["kick_progress_frac"])
+        err = float(p["kick_error_frac"]) * d
+        self.e_min = k * len(polygon_edges(n)) * err * err
+        self.length = float(p["kick_s"])
+        self.w_max = float(p["kick_omega_frac"]) * omega_max
+        self.v_max = v_max
+        self.e_ref = -1.0                              # E_tot at the last progress (< 0: none)
+        self.t_ref = 0.0
+        self.until = -math.inf                         # the current kick runs until then
+        self.v = 0.0
+        self.omega = 0.0
+        self.count = 0                                 # kicks so far
+
+    def stalled(self, t_s: float, e_tot: float, free: bool) -> bool:
+        """True when a kick should start."""
+        if t_s < self.until:
+            return False
+        ref = self.e_ref
+        if ref < 0.0 or e_tot > ref or e_tot < (1.0 - self.frac) * ref:
+            self.e_ref = e_tot                         # progress (or a rise): restart the window
+            self.t_ref = t_s
+            return False
+        if t_s - self.t_ref >= self.stall and e_tot > self.e_min and free:
+            self.e_ref = -1.0                          # the window restarts after the kick
+            return True
+        return False
+
+    def start(self, t_s: float, rng) -> None:
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        self.v = sign * self.v_max * (0.5 + 0.5 * rng.random())
+        self.omega = (2.0 * rng.random() - 1.0) * self.w_max
+        self.until = t_s + self.length
+        self.count += 1
+
+
+def target_pull(goal, nb_x: list, nb_y: list, valid: int, front: bool, centroid: bool,
+                r0: float, ramp: float, k_t: float) -> tuple[float, float, float, float] | None:
+    """rf-polygon's target input (docs/rf-polygon.md 9.) toward ``goal`` (range, bearing, or
+    None) with the first ``valid`` robots seen at (nb_x, nb_y): (pull x, pull y, its direction
+    phi, 0.5 move E_t), or None without a target or inside r0. ``front``: r_ref is the smallest
+    range to the target of this robot and those it sees; ``centroid``: phi is the target's
+    bearing from the centroid of this robot and those it sees."""
+    if goal is None:
+        return None
+    r_ref, tgt_phi = goal
+    if front or centroid:
+        gx = r_ref * math.cos(tgt_phi)             # the target in this robot's frame
+        gy = r_ref * math.sin(tgt_phi)
+        if front:                                  # the nearest robot's range to the target
+            for q in range(valid):
+                rq = math.hypot(nb_x[q] - gx, nb_y[q] - gy)
+                if rq < r_ref:
+                    r_ref = rq
+        if centroid and valid:                     # bearing of the target from the centroid
+            cx = cy = 0.0
+            for q in range(valid):
+                cx += nb_x[q]
+                cy += nb_y[q]
+            cx /= valid + 1
+            cy /= valid + 1
+            if math.hypot(gx - cx, gy - cy) > 1e-12:
+                tgt_phi = math.atan2(gy - cy, gx - cx)
+    rho = r_ref - r0
+    if not rho > 0.0:
+        return None
+    if rho > ramp:
+        rho = ramp
+    pull = k_t * rho                               # 0.5 move |grad E_t| = 0.5 * 2 k_t rho
+    return (pull * math.cos(tgt_phi), pull * math.sin(tgt_phi), tgt_phi,
+            0.5 * k_t * rho * rho)                 # 0.5 move E_t (seed eq. 60)

@@ -156,3 +156,25 @@ def decode_observer(data):
     if tag != OBS_TAG or not (math.isfinite(x) and math.isfinite(y)) or flags > 7:
         return None
     return flags, x, y, th / BEARING_SCALE, v / MILLI, w / MILLI, t_ms
+
+
+def ingest_energies(items, rx_e: list, rx_s: list, rx_t: list, t_s: float) -> None:
+    """Store each well-formed rf-polygon broadcast of ``items`` ((source, payload) pairs) as the
+    source's latest energy rx_e, vote rx_s and arrival time rx_t = t_s; skip malformed ones."""
+    # decode_energy, inlined (a call per message a tick: 7 % of rf-polygon's robot time)
+    unpack_ev, unpack_e, isfinite = _ENERGY_VOTE.unpack, _ENERGY.unpack, math.isfinite
+    for src, payload in items:
+        size = len(payload)
+        if size == 5:
+            val, sig = unpack_ev(payload)
+            if sig not in (-1, 0, 1):
+                continue
+        elif size == 4:
+            val = unpack_e(payload)[0]
+            sig = 0
+        else:
+            continue
+        if val >= 0.0 and isfinite(val):
+            rx_e[src] = val
+            rx_s[src] = sig
+            rx_t[src] = t_s
