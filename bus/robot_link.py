@@ -34,17 +34,109 @@ class RobotLink:
     """The runtime's view of the bus. ``recv`` returns one batch (a list of frames, possibly
     empty if what arrived was corrupt) or None on timeout; malformed input is counted in
     ``malformed`` and dropped. The lockstep loop waits in ``recv(recv_timeout_s)``: None blocks
-    until a batch arrives or ``wake`` is called (every way the run ends calls it)."""
-    malformed = 0
+    until a batch arrives or ``wake`` is called (every way the run ends calls it).
+
+    A template (as python-can's ``BusABC``): the public methods and the shared rules are written
+    here once; an implementation fills only the transport's hooks ``_open``, ``_recv``,
+    ``_drain``, ``_send``, ``_close`` (and ``wait_host``, ``wake`` if it can). The rules:
+
+      * the end of the run (``_end``: the host's end, the host gone) is reported to the runtime
+        once, whichever way comes first; the link keeps working (a last answer may still go);
+      * a failed transport (``_lost``: the hub or adapter went away) ends the run and makes the
+        link dead: ``recv`` returns None, ``drain`` nothing, ``send`` drops, nothing raises;
+      * ``close`` is idempotent and leaves the link dead;
+      * ``malformed`` is what the link dropped (``self._malformed``, counted where it is found)
+        plus what the transport below dropped (``_transport_malformed``).
+    """
     recv_timeout_s: float | None = 0.2
 
-    def open(self, on_stop: StopCallback) -> None: ...
-    def wait_host(self, timeout_s: float) -> bool: return True
-    def recv(self, timeout_s: float | None) -> list[Frame] | None: ...
-    def drain(self) -> list[Frame]: ...
-    def send(self, frames: list[Frame]) -> None: ...
-    def wake(self) -> None: ...
-    def close(self) -> None: ...
+    def __init__(self) -> None:
+        self._malformed = 0
+        self._on_stop: StopCallback | None = None
+        self.ended = False                 # the end of the run was reported
+        self.dead = False                  # the transport failed or the link was closed
+        self.closed = False
+
+    @property
+    def malformed(self) -> int:
+        return self._malformed + self._transport_malformed()
+
+    def open(self, on_stop: StopCallback) -> None:
+        self._on_stop = on_stop
+        self._open()
+
+    def wait_host(self, timeout_s: float) -> bool:
+        return True
+
+    def recv(self, timeout_s: float | None) -> list[Frame] | None:
+        return None if self.dead else self._recv(timeout_s)
+
+    def drain(self) -> list[Frame]:
+        return [] if self.dead else self._drain()
+
+    def send(self, frames: list[Frame]) -> None:
+        if not self.dead:
+            self._send(frames)
+
+    def wake(self) -> None:
+        """Make a blocked ``recv`` return (a link that cannot be woken is polled instead)."""
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = self.dead = True
+        self._close()
+
+    # --- for implementations -------------------------------------------------------------
+    def _end(self, reason: str) -> None:
+        """The run is over (reported to the runtime once; safe from any thread)."""
+        if not self.ended:
+            self.ended = True
+            if self._on_stop is not None:
+                self._on_stop(reason)
+
+    def _lost(self, exc: BaseException) -> None:
+        """The transport failed: the run is over and the link is dead."""
+        self._end(f"bus closed ({exc.__class__.__name__})")
+        self.dead = True
+
+    def _transport_malformed(self) -> int:
+        return 0
+
+    def _open(self) -> None:
+        raise NotImplementedError
+
+    def _recv(self, timeout_s: float | None) -> list[Frame] | None:
+        raise NotImplementedError
+
+    def _drain(self) -> list[Frame]:
+        raise NotImplementedError
+
+    def _send(self, frames: list[Frame]) -> None:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        raise NotImplementedError
+
+
+class NullLink(RobotLink):
+    """No transport: the link of a runtime driven directly (tools.inprocess, tools.fuzz), which
+    receives and sends nothing through it."""
+
+    def _open(self) -> None:
+        pass
+
+    def _recv(self, timeout_s: float | None) -> None:
+        return None
+
+    def _drain(self) -> list[Frame]:
+        return []
+
+    def _send(self, frames: list[Frame]) -> None:
+        pass
+
+    def _close(self) -> None:
+        pass
 
 
 END_OF_RUN_BUNDLE = pack([m.encode(m.RunControl(m.RUN_END))])   # the host's last word on a robot's rx
@@ -63,29 +155,28 @@ class BundleLink(RobotLink):
     recv_timeout_s = None
 
     def __init__(self, bus: Bus, robot_id: int) -> None:
+        super().__init__()
         self.bus, self.robot_id = bus, robot_id
         self.host_seen = threading.Event()
-        self.malformed = 0
         self.rx = None
         self._tx_topic = topics.robot_tx(robot_id)
-        self._lost: threading.Timer | None = None
+        self._host_lost: threading.Timer | None = None
         self.host_losses = 0
 
-    def open(self, on_stop: StopCallback) -> None:
-        self._on_stop = on_stop
+    def _open(self) -> None:
         self.rx = self.bus.subscribe(topics.robot_rx(self.robot_id), FIFO, depth=64)
 
         def on_host(_topic: str, alive: bool) -> None:      # on the bus's thread, one at a time
-            lost, self._lost = self._lost, None
+            lost, self._host_lost = self._host_lost, None
             if lost is not None:
                 lost.cancel()
             if alive:
                 self.host_seen.set()
             else:
                 self.host_losses += 1
-                self._lost = threading.Timer(HOST_LOST_GRACE_S, on_stop, ("host disappeared",))
-                self._lost.daemon = True
-                self._lost.start()
+                self._host_lost = threading.Timer(HOST_LOST_GRACE_S, self._end, ("host disappeared",))
+                self._host_lost.daemon = True
+                self._host_lost.start()
         self.bus.watch_tokens(topics.HOST_ALIVE, on_host)
         self.bus.declare_token(topics.robot_alive(self.robot_id))   # last: the host may start at once
 
@@ -94,21 +185,21 @@ class BundleLink(RobotLink):
 
     def _frames(self, payload: bytes) -> list[Frame] | None:
         if payload == END_OF_RUN_BUNDLE:
-            self._on_stop("end of run")
+            self._end("end of run")
             return None
         try:
             return unpack(payload)
         except m.MalformedFrame:
-            self.malformed += 1
+            self._malformed += 1
             return []
 
-    def recv(self, timeout_s: float | None) -> list[Frame] | None:
+    def _recv(self, timeout_s: float | None) -> list[Frame] | None:
         """One bundle's frames; None on timeout, on ``wake`` or at the end of the run
         (``timeout_s`` None: block until one of those)."""
         item = self.rx.recv(timeout_s)
         return None if item is None else self._frames(item[1])
 
-    def drain(self) -> list[Frame]:
+    def _drain(self) -> list[Frame]:
         out: list[Frame] = []
         for _topic, payload in self.rx.drain():
             frames = self._frames(payload)
@@ -116,16 +207,16 @@ class BundleLink(RobotLink):
                 out += frames
         return out
 
-    def send(self, frames: list[Frame]) -> None:
+    def _send(self, frames: list[Frame]) -> None:
         self.bus.publish(self._tx_topic, pack(frames))
 
     def wake(self) -> None:
         if self.rx is not None:
             self.rx.wake()
 
-    def close(self) -> None:
-        if self._lost is not None:
-            self._lost.cancel()
+    def _close(self) -> None:
+        if self._host_lost is not None:
+            self._host_lost.cancel()
         self.bus.close()
 
 
@@ -138,39 +229,32 @@ class CanLink(RobotLink):
 
     def __init__(self, can_bus, robot_id: int) -> None:
         import can
+        super().__init__()
         self.can, self.bus, self.robot_id = can, can_bus, robot_id
-        self._malformed = 0
         self._batch: list[Frame] = []
-        self._stopped = False
         self._fast = callable(getattr(can_bus, "send_frames", None)) and callable(getattr(can_bus, "recv_frames", None))
         self._rxq: deque = deque()          # fast path: frames read but not yet taken
 
-    @property
-    def malformed(self) -> int:
-        """Frames that were not for the firmware, plus records the interface dropped."""
+    def _transport_malformed(self) -> int:
+        """Records the interface dropped (the frames not for the firmware are the link's own)."""
         extra = getattr(self.bus, "malformed", 0)
-        return self._malformed + (extra if isinstance(extra, int) else 0)
+        return extra if isinstance(extra, int) else 0
 
-    def open(self, on_stop: StopCallback) -> None:
-        self._on_stop = on_stop
+    def _open(self) -> None:
         self.send([m.encode(m.FwHello(self.robot_id))])
-
-    def _bus_error(self, exc: BaseException) -> None:
-        self._on_stop(f"bus closed ({exc.__class__.__name__})")
-        self._stopped = True
 
     def _read(self, timeout_s: float):
         try:
             return self.bus.recv(timeout_s)
         except (self.can.CanError, OSError) as exc:
-            self._bus_error(exc)
+            self._lost(exc)
             return None
 
     def _read_many(self, timeout_s: float) -> list:
         try:
             return self.bus.recv_frames(timeout_s)
         except (self.can.CanError, OSError) as exc:
-            self._bus_error(exc)
+            self._lost(exc)
             return []
 
     def _take_frame(self, can_id: int, data: bytes, ext: bool) -> bool:
@@ -180,7 +264,7 @@ class CanLink(RobotLink):
             return False
         if can_id == m.RunControl.CAN_ID:
             if data[:1] == bytes([m.RUN_END]):
-                self._on_stop("end of run")
+                self._end("end of run")
             return False
         self._batch.append((can_id, data))
         return can_id == m.ClockTick.CAN_ID
@@ -195,13 +279,13 @@ class CanLink(RobotLink):
         batch, self._batch = self._batch, []
         return batch
 
-    def recv(self, timeout_s: float | None) -> list[Frame] | None:
+    def _recv(self, timeout_s: float | None) -> list[Frame] | None:
         """One batch, closed by CLOCK_TICK; None on timeout (``timeout_s`` None: wait for one) or
         once the bus closed. It cannot be woken: the runtime polls with ``recv_timeout_s``."""
         end = time.monotonic() + (1e9 if timeout_s is None else timeout_s)
         if self._fast:
             q = self._rxq
-            while not self._stopped:
+            while not self.dead:
                 while q:
                     can_id, data, ext, _ts = q.popleft()
                     if self._take_frame(can_id, data, ext):
@@ -213,7 +297,7 @@ class CanLink(RobotLink):
                 elif left <= 0 or time.monotonic() >= end:
                     return None
             return None
-        while not self._stopped:
+        while not self.dead:
             msg = self._read(max(0.0, end - time.monotonic()))
             if msg is None:
                 return None
@@ -221,10 +305,10 @@ class CanLink(RobotLink):
                 return self._close_batch()
         return None
 
-    def drain(self) -> list[Frame]:
+    def _drain(self) -> list[Frame]:
         if self._fast:
             q = self._rxq
-            while not self._stopped:
+            while not self.dead:
                 while q:
                     can_id, data, ext, _ts = q.popleft()
                     self._take_frame(can_id, data, ext)
@@ -233,16 +317,14 @@ class CanLink(RobotLink):
                     break
                 q.extend(got)
             return self._close_batch()
-        while not self._stopped:
+        while not self.dead:
             msg = self._read(0.0)
             if msg is None:
                 break
             self._take(msg)
         return self._close_batch()
 
-    def send(self, frames: list[Frame]) -> None:
-        if self._stopped:
-            return
+    def _send(self, frames: list[Frame]) -> None:
         try:
             if self._fast:
                 self.bus.send_frames(frames)
@@ -250,9 +332,9 @@ class CanLink(RobotLink):
             for can_id, data in frames:
                 self.bus.send(self.can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
         except (self.can.CanError, OSError) as exc:
-            self._bus_error(exc)
+            self._lost(exc)
 
-    def close(self) -> None:
+    def _close(self) -> None:
         try:
             self.bus.shutdown()
         except Exception:  # noqa: BLE001 - teardown must go on

@@ -29,14 +29,57 @@ _CLOCK_TICK_ID, _CLOCK_TICK = m.ClockTick.CAN_ID, m.ClockTick.FMT
 
 
 class HostTransport:
-    def start(self, n: int, on_robot: RobotCallback) -> None: ...
-    def send(self, rid: int, bundle: bytes) -> None: ...
-    def recv(self, timeout_s: float) -> tuple[int, bytes] | None: ...
-    def drain(self) -> list[tuple[int, bytes]]: ...
-    def wake(self) -> None: ...
-    def end_of_run(self) -> None: ...
+    """The clock's view of the robots' buses: ``start`` (robots join and die through
+    ``on_robot``), ``send`` a robot its bundle, ``recv`` / ``drain`` the answers as
+    ``(robot_id, bundle)``, ``wake`` a blocked ``recv``, ``end_of_run``, ``poll`` now and then.
+
+    A template (as python-can's ``BusABC``): ``recv``, ``drain`` and ``end_of_run`` are written
+    here once; an implementation fills the transport's hooks ``_pull`` (one received item or
+    None on timeout), ``_pull_all`` (every item queued now) and ``_end_of_run``, and maps an
+    item to an answer in ``_answer`` (None drops it: a malformed item counts in ``malformed``,
+    a wake-up does not). ``end_of_run`` is idempotent."""
+    malformed = 0                              # received items that were no robot's answer
+    _ended = False
+
+    def start(self, n: int, on_robot: RobotCallback) -> None:
+        raise NotImplementedError
+
+    def send(self, rid: int, bundle: bytes) -> None:
+        raise NotImplementedError
+
+    def recv(self, timeout_s: float) -> tuple[int, bytes] | None:
+        """One answer; None on timeout, on ``wake`` or for an item that was dropped."""
+        item = self._pull(timeout_s)
+        return None if item is None else self._answer(item)
+
+    def drain(self) -> list[tuple[int, bytes]]:
+        """Every answer queued now (never blocks)."""
+        return [a for a in map(self._answer, self._pull_all()) if a is not None]
+
+    def wake(self) -> None:
+        """Make a blocked ``recv`` return None (a transport whose recv never blocks: nothing)."""
+
+    def end_of_run(self) -> None:
+        """Tell every robot the run is over (once)."""
+        if not self._ended:
+            self._ended = True
+            self._end_of_run()
+
     def poll(self) -> None:
         """Called by the clock loop now and then (transports that must look for deaths)."""
+
+    # --- for implementations -------------------------------------------------------------
+    def _pull(self, timeout_s: float):
+        raise NotImplementedError
+
+    def _pull_all(self) -> list:
+        raise NotImplementedError
+
+    def _answer(self, item) -> tuple[int, bytes] | None:
+        return item
+
+    def _end_of_run(self) -> None:
+        raise NotImplementedError
 
 
 class BundleTransport(HostTransport):
@@ -45,7 +88,6 @@ class BundleTransport(HostTransport):
         self.lease_s = getattr(bus, "lease_s", None)   # a silent robot is dropped after this long
         self.sub = None
         self.n = 0
-        self.bad_topics = 0
         self.bytes_out = self.bytes_in = 0       # bundle payload bytes sent to / received from robots
         self._rid: dict[str, int] = {}           # tx topic -> robot id
 
@@ -66,29 +108,29 @@ class BundleTransport(HostTransport):
         self.bytes_out += len(bundle)
         self.bus.publish(topics.robot_rx(rid), bundle)
 
-    def _item(self, item):
+    def _answer(self, item):
+        """(topic, payload) -> (robot id, bundle); a topic that names no robot is dropped."""
         rid = self._rid.get(item[0])
         if rid is None:
             try:
                 rid = topics.robot_id_of(item[0])
             except (ValueError, IndexError):
-                self.bad_topics += 1
+                self.malformed += 1
                 return None
         self.bytes_in += len(item[1])
         return rid, item[1]
 
-    def recv(self, timeout_s: float):
-        item = self.sub.recv(timeout_s)
-        return None if item is None else self._item(item)
+    def _pull(self, timeout_s: float):
+        return self.sub.recv(timeout_s)
 
-    def drain(self):
-        return [x for x in map(self._item, self.sub.drain()) if x is not None]
+    def _pull_all(self) -> list:
+        return self.sub.drain()
 
     def wake(self) -> None:
         if self.sub is not None:
             self.sub.wake()
 
-    def end_of_run(self) -> None:
+    def _end_of_run(self) -> None:
         for rid in range(self.n):
             self.bus.publish(topics.robot_rx(rid), END_OF_RUN_BUNDLE)
 
@@ -113,7 +155,6 @@ class CanTransport(HostTransport):
         self._joined: set[int] = set()
         self._lock = threading.Lock()
         self._outbox: list = []            # lockstep: (endpoint, frames, at) not yet handed over
-        self.malformed = 0
 
     def start(self, n: int, on_robot: RobotCallback) -> None:
         self._on_robot = on_robot
@@ -196,29 +237,30 @@ class CanTransport(HostTransport):
             items, self._outbox = self._outbox, []
             self.hub.send_batch(items, validate=False)
 
-    def recv(self, timeout_s: float):
+    def _pull(self, timeout_s: float):
         self._flush()
         try:
-            item = self.answers.get(timeout=timeout_s)
+            return self.answers.get(timeout=timeout_s)
         except queue.Empty:
             return None
-        return None if item is _WAKE else item
 
-    def drain(self):
+    def _pull_all(self) -> list:
         self._flush()
         out = []
         while True:
             try:
-                item = self.answers.get_nowait()
+                out.append(self.answers.get_nowait())
             except queue.Empty:
                 return out
-            if item is not _WAKE:
-                out.append(item)
+
+    @staticmethod
+    def _answer(item):
+        return None if item is _WAKE else item
 
     def wake(self) -> None:
         self.answers.put(_WAKE)
 
-    def end_of_run(self) -> None:
+    def _end_of_run(self) -> None:
         self._flush()
         frame = m.encode(m.RunControl(m.RUN_END))
         self.hub.send_batch([(ep, [frame], None) for ep in self.endpoints])

@@ -46,6 +46,7 @@ from typing import Callable
 from bus import can_wire
 from bus import frames as bundles
 from bus import messages as m
+from bus.robot_link import NullLink as _NullLink   # a runtime driven directly (tests use the name)
 
 # ------------------------------------------------------------------------------ generic mutators
 
@@ -181,13 +182,6 @@ class Outcome:
     counters: dict = field(default_factory=dict)
     bugs: list = field(default_factory=list)     # (exception text, input repr)
     seconds: float = 0.0
-
-
-class _NullLink:
-    malformed = 0
-
-    def wake(self) -> None:
-        pass
 
 
 def _walk_reference(payload: bytes):

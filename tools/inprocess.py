@@ -18,6 +18,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from bus.frames import pack, unpack
+from bus.robot_link import NullLink
 from firmware_py.__main__ import robot_seed
 from firmware_py.app import Geometry, get_app
 from firmware_py.runtime import Runtime
@@ -30,14 +31,6 @@ from .launcher import build_simulator, telemetry_names
 from .scenario import Scenario, geometry_of, load_scenario
 
 
-class _NoLink:
-    """A Runtime's link when the runtime is driven directly (nothing is received or sent)."""
-    malformed = 0
-
-    def wake(self) -> None:
-        pass
-
-
 def make_runtime(sc: Scenario, robot_id: int) -> Runtime:
     """Robot ``robot_id``'s firmware as ``python -m firmware_py`` builds it from the launcher's
     command line (parameters through JSON, as they travel there)."""
@@ -45,7 +38,7 @@ def make_runtime(sc: Scenario, robot_id: int) -> Runtime:
     params = json.loads(json.dumps(dict(sc.app.params)))
     app = get_app(sc.app.name)(robot_id, sc.run.robots, params, geometry,
                                random.Random(robot_seed(sc.run.seed, robot_id)))
-    return Runtime(robot_id, _NoLink(), app, geometry, clock="lockstep", rate_hz=sc.run.control_hz,
+    return Runtime(robot_id, NullLink(), app, geometry, clock="lockstep", rate_hz=sc.run.control_hz,
                    proximity_beams=sc.sensors.proximity.beams, proximity_max_m=sc.sensors.proximity.range_m)
 
 
@@ -70,13 +63,16 @@ class DirectTransport(HostTransport):
             self.answers.append((rid, pack(rt.step(rt.clock.tick, rt.clock.t_s))))
         self.robot_s += time.perf_counter() - t0
 
-    def recv(self, timeout_s: float):
+    def _pull(self, timeout_s: float):
         return self.answers.popleft() if self.answers else None
 
-    def drain(self):
+    def _pull_all(self) -> list:
         out = list(self.answers)
         self.answers.clear()
         return out
+
+    def _end_of_run(self) -> None:
+        pass
 
 
 def run_inprocess(sc: Scenario, on_tick: Callable | None = None) -> tuple[HostResult, object, DirectTransport]:
