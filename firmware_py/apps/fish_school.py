@@ -177,6 +177,8 @@ class FishSchool(App):
         self.passage: float | None = None
 
     # ------------------------------------------------------------------------------ sensing
+    # _neighbours, _beams, _passage, _unification: the parts by name (tests, subclasses); step and
+    # _select call the control functions directly (a call less per tick on the hot path).
     def _neighbours(self, obs: Observation) -> list[_Pt]:
         """Valid readings as the pool's points, sorted by (range, bearing) (control.sensing)."""
         return points(obs.neighbours, self._pool)
@@ -233,7 +235,7 @@ class FishSchool(App):
         g = None if goal is None or goal[0] <= self._arrival else goal[1]
         ref = 0.0 if g is None else g
         if self._partition and beams and self._constraint(beams, ref):
-            f = self._passage(beams, ref, self._body + obs_max)
+            f = passage(beams, ref, self._body + obs_max, self._body, self._w_min, self._p_fov)
             if f is not None:
                 self.passage = f
                 s1 = self._first_in_sector(pts, f, self._sector)
@@ -241,7 +243,7 @@ class FishSchool(App):
                     s1 = self._virtual(f)
                 return MODE_PARTITION, s1, self._second_or_virtual(s1, pts, g)
         if self._unify and pts:
-            pair = self._unification(pts, g)
+            pair = unification(pts, g, self._g_range, self._u_sector, self._sweep, self._margin)
             if pair is not None:
                 return MODE_UNIFICATION, pair[0], pair[1]
         if g is not None:
@@ -396,7 +398,7 @@ class FishSchool(App):
 
     # --------------------------------------------------------------------------------- step
     def step(self, obs: Observation) -> Command:
-        all_pts = self._neighbours(obs)
+        all_pts = points(obs.neighbours, self._pool)   # = self._neighbours(obs)
         wl, wr = obs.wheel_vel_rad_s
         self._v_meas = 0.5 * self._r_wheel * (wl + wr)
         self._w_meas = self._r_wheel * (wr - wl) / self._axle
@@ -411,7 +413,7 @@ class FishSchool(App):
         else:
             pts = all_pts
         goal = self._goal(obs)
-        beams = self._beams(obs, all_pts)
+        beams = open_beams(obs.proximity_m, obs.proximity_max_m, self._body, self._tol, all_pts, self._trig)
         self.goal_bearing = None if goal is None else goal[1]
         self.passage = None
         mode, s1, s2 = self._select(pts, self._goal_seen(goal, pts), beams,

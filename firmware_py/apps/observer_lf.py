@@ -223,7 +223,9 @@ class ObserverLf(App):
         if not self.valid:
             self._v_cmd = self._w_cmd = 0.0
             return Command(0.0, 0.0, self._payload())
-        v, w = self._control(pose, robots, self._obstacles(obs, pose, robots), dt)
+        obstacles = obstacle_points(obs.proximity_m, obs.proximity_max_m, pose, self._body,  # = self._obstacles
+                                    self._body + self._rob_tol, robots, self._cluster)
+        v, w = self._control(pose, robots, obstacles, dt)
         self._v_cmd, self._w_cmd = v, w
         return Command(v_mps=v, omega_rad_s=w, radio=self._payload())
 
