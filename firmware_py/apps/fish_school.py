@@ -212,7 +212,6 @@ class FishSchool(App):
     _in_sector = staticmethod(in_sector)
     _first_in_sector = staticmethod(first_in_sector)
 
-
     def _constraint(self, beams, ref: float) -> bool:
         for hit in beams:
             if (hit is not None and hit[1] <= self._c_range
@@ -227,7 +226,6 @@ class FishSchool(App):
     def _unification(self, pts: list[_Pt], g: float | None) -> tuple[_Pt, _Pt | None] | None:
         """(s1, s2) of the unification rule, or None when UA is empty."""
         return unification(pts, g, self._g_range, self._u_sector, self._sweep, self._margin)
-
 
     def _select(self, pts: list[_Pt], goal, beams,
                 obs_max: float) -> tuple[str, _Pt | None, _Pt | None]:
