@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 from ..params import NON_NEGATIVE, UNIT
+from .angles import wrap_angle
 
 
 def wheels(v: float, w: float, r: float, half: float) -> tuple[float, float]:
@@ -166,3 +167,32 @@ def drive_from_params(p: dict, geometry) -> Drive:
                  float(p["clearance_m"]), float(p["governor_share"]),
                  float(p["brake_accel_mps2"]), float(p["brake_lag_s"]),
                  float(p["wheel_accel_rad_s2"]))
+
+
+def unicycle_step(q, dt: float) -> tuple[float, float, float, float, float]:
+    """The unicycle state q = (x, y, theta, v, w) dt later at constant v and w (the heading of
+    the step's midpoint; theta wrapped)."""
+    x, y, th, v, w = q
+    mid = th + 0.5 * w * dt
+    return (x + v * dt * math.cos(mid), y + v * dt * math.sin(mid), wrap_angle(th + w * dt), v, w)
+
+
+def govern_gaps(v: float, cs: list, gaps: list, count: int, share: float, a: float,
+                lag: float) -> float:
+    """The braking governor over ``count`` constraints (cs[q]: the cosine of constraint q's
+    direction to the motion ahead, gaps[q]: its gap, m): v capped so that the closing speed
+    toward each gap still stops within ``share`` of it (stop_speed, inlined in the loop)."""
+    sgn = 1.0 if v > 0.0 else -1.0
+    lim = abs(v)
+    lag2, sqrt = lag * lag, math.sqrt
+    for q in range(count):
+        c = cs[q] * sgn                            # closing speed per unit |v|
+        if c > 1e-9:
+            gap = gaps[q]
+            if gap > 0.0:                          # stop_speed, inlined
+                allowed = a * (sqrt(lag2 + 2.0 * share * gap / a) - lag) / c
+            else:
+                allowed = 0.0
+            if allowed < lim:
+                lim = allowed
+    return sgn * lim
