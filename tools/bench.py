@@ -122,21 +122,33 @@ def run_builtin(name: str, *sets: str, on_joined=None, **cli) -> dict:
         return run_scenario(sc, Path(d), log=lambda s: None, on_joined=on_joined).metrics
 
 
-def lockstep_section(cases=LOCKSTEP_CASES, floor_ticks: int = 200, say=print) -> list[dict]:
-    say("lockstep: real scenarios against the bare zenoh floor at the same N (robot-ticks/s)")
-    say(f"  {'scenario':<18} {'N':>4}  {'shoal':>7}  {'x real':>6}  {'floor':>7}  {'shoal/floor':>11}")
+def lockstep_section(cases=LOCKSTEP_CASES, floor_ticks: int = 200, repeats: int = 2, say=print) -> list[dict]:
+    """Each scenario and its floor, interleaved ``repeats`` times (scenario, floor, scenario,
+    floor, ...): this machine's speed drifts by tens of percent within a minute, so the ratio is
+    of the means of runs made side by side, and the spread of each is printed."""
+    say("lockstep: real scenarios against the bare zenoh floor at the same N (robot-ticks/s; "
+        f"mean of {repeats} interleaved runs each, min-max)")
+    say(f"  {'scenario':<18} {'N':>4}  {'shoal':>15}  {'x real':>6}  {'floor':>15}  {'shoal/floor':>11}")
     rows = []
     for name, duration in cases:
-        m = run_builtin(name, duration_s=duration)
-        n = m["robots"]
-        rx = m["transport"]["bytes_out"] // max(1, m["transport"]["bundles_out"])
-        floor = floor_ticks_per_s(n, floor_ticks, rx)
-        row = {"scenario": name, "robots": n, "shoal": m["robot_ticks_per_s"], "realtime_factor": m["realtime_factor"],
-               "floor": floor, "ratio": m["robot_ticks_per_s"] / floor, "rx_bundle_bytes": rx,
-               "deadline_misses": m["deadline_misses"]}
+        runs, floors = [], []
+        for _ in range(repeats):
+            m = run_builtin(name, duration_s=duration)
+            runs.append(m)
+            rx = m["transport"]["bytes_out"] // max(1, m["transport"]["bundles_out"])
+            floors.append(floor_ticks_per_s(m["robots"], floor_ticks, rx))
+        shoal = [r["robot_ticks_per_s"] for r in runs]
+        n, mean_s, mean_f = runs[0]["robots"], statistics.fmean(shoal), statistics.fmean(floors)
+        misses = sum(r["deadline_misses"] for r in runs)
+        row = {"scenario": name, "robots": n, "shoal": mean_s, "shoal_runs": shoal,
+               "realtime_factor": statistics.fmean(r["realtime_factor"] for r in runs),
+               "floor": mean_f, "floor_runs": floors, "ratio": mean_s / mean_f, "rx_bundle_bytes": rx,
+               "deadline_misses": misses, "same_trajectory": len({r["trajectory_sha256"] for r in runs}) == 1}
         rows.append(row)
-        say(f"  {name:<18} {n:>4}  {row['shoal']:>7.0f}  {row['realtime_factor']:>5.1f}x  {floor:>7.0f}  {row['ratio']:>11.2f}"
-            + (f"  ({m['deadline_misses']} deadline misses)" if m["deadline_misses"] else ""))
+        say(f"  {name:<18} {n:>4}  {mean_s:>5.0f} ({min(shoal):.0f}-{max(shoal):.0f})  {row['realtime_factor']:>5.1f}x  "
+            f"{mean_f:>5.0f} ({min(floors):.0f}-{max(floors):.0f})  {row['ratio']:>11.2f}"
+            + (f"  ({misses} deadline misses)" if misses else "")
+            + ("" if row["same_trajectory"] else "  (TRAJECTORIES DIFFER)"))
     return rows
 
 
