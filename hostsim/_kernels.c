@@ -7,12 +7,16 @@
  * -ffp-contract=off (no fused multiply-add) and without -ffast-math: IEEE double arithmetic and
  * the C library's sin and cos, the ones numpy calls.
  *
+ * encode_rab_frames writes the range-and-bearing frames of every robot (numpy's record arrays paid
+ * a call per field per tick; the frame layout is the catalogue's, byte for byte).
+ *
  * Arrays arrive as C-contiguous buffers (float64, or bool as one byte); their sizes are checked
  * against the dimensions passed alongside.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <string.h>
 
 static int check_len(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
 {
@@ -134,9 +138,85 @@ done:
     return result;
 }
 
+/* np.clip(np.rint(x), lo, hi) as numpy computes it: rint (round half to even), then the bounds. */
+static double rint_clip(double x, double lo, double hi)
+{
+    double v = rint(x);
+    if (v < lo) v = lo;        /* np.maximum then np.minimum */
+    if (v > hi) v = hi;
+    return v;
+}
+
+/* encode_rab_frames(ids, ranges_m, bearings_rad, counts, n_readings, n_robots, anonymous_id,
+ *                   can_id, range_scale, bearing_scale) -> bytes
+ * Every robot's RAB_READING frames, as bundle frames (u16 can_id, u8 dlc 8, then the catalogue's
+ * "<HHhBB": robot id, range mm, bearing, index, count), robot by robot; a robot that saw nobody
+ * gets one frame of zeros with count 0. ids int64, ranges and bearings float64 (n_readings,),
+ * counts int64 (n_robots,), each <= 255 (the caller checks). anonymous_id >= 0 replaces every
+ * id. Byte for byte hostsim.devices.encode_rab's numpy record layout. */
+static PyObject *encode_rab_frames(PyObject *self, PyObject *args)
+{
+    Py_buffer ids, rng, brg, cnt;
+    Py_ssize_t k_all, n;
+    long anon, can_id;
+    double rscale, bscale;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nnlldd", &ids, &rng, &brg, &cnt, &k_all, &n, &anon, &can_id,
+                          &rscale, &bscale))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&ids, k_all, 8, "ids") || check_len(&rng, k_all, 8, "ranges") ||
+        check_len(&brg, k_all, 8, "bearings") || check_len(&cnt, n, 8, "counts"))
+        goto done;
+    const long long *id = (const long long *)ids.buf, *c = (const long long *)cnt.buf;
+    const double *r = (const double *)rng.buf, *b = (const double *)brg.buf;
+    Py_ssize_t frames = 0, total = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (c[i] < 0 || c[i] > 255) {
+            PyErr_SetString(PyExc_ValueError, "a range-and-bearing set holds 0 to 255 readings");
+            goto done;
+        }
+        frames += c[i] > 0 ? c[i] : 1;
+        total += c[i];
+    }
+    if (total != k_all) {
+        PyErr_SetString(PyExc_ValueError, "counts do not add up to the readings");
+        goto done;
+    }
+    result = PyBytes_FromStringAndSize(NULL, frames * 11);
+    if (result == NULL)
+        goto done;
+    unsigned char *o = (unsigned char *)PyBytes_AS_STRING(result);
+    Py_ssize_t j = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        long long k = c[i];
+        if (k == 0) {
+            o[0] = can_id & 0xFF; o[1] = (can_id >> 8) & 0xFF; o[2] = 8;
+            memset(o + 3, 0, 8);
+            o += 11;
+            continue;
+        }
+        for (long long q = 0; q < k; q++, j++) {
+            unsigned int who = anon >= 0 ? (unsigned int)anon : (unsigned int)(id[j] & 0xFFFF);
+            unsigned int mm = (unsigned int)rint_clip(r[j] * rscale, 0.0, 65535.0);
+            int bearing = (int)rint_clip(b[j] * bscale, -32767.0, 32767.0);
+            unsigned int ub = (unsigned int)bearing & 0xFFFF;
+            o[0] = can_id & 0xFF; o[1] = (can_id >> 8) & 0xFF; o[2] = 8;
+            o[3] = who & 0xFF; o[4] = (who >> 8) & 0xFF;
+            o[5] = mm & 0xFF; o[6] = (mm >> 8) & 0xFF;
+            o[7] = ub & 0xFF; o[8] = (ub >> 8) & 0xFF;
+            o[9] = (unsigned char)q; o[10] = (unsigned char)k;
+            o += 11;
+        }
+    }
+done:
+    PyBuffer_Release(&ids); PyBuffer_Release(&rng); PyBuffer_Release(&brg); PyBuffer_Release(&cnt);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
+    {"encode_rab_frames", encode_rab_frames, METH_VARARGS, "Every robot's RAB_READING bundle frames."},
     {NULL, NULL, 0, NULL},
 };
 

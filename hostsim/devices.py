@@ -18,6 +18,8 @@ import numpy as np
 from bus import messages as m
 from bus.frames import pack, unpack
 
+from ._kernels import encode_rab_frames
+
 # Bundle frame header (u16 can_id, u8 dlc) followed by RabReading's layout "HHhBB".
 RAB_DTYPE = np.dtype([("can_id", "<u2"), ("dlc", "u1"), ("robot_id", "<u2"), ("range_mm", "<u2"),
                       ("bearing", "<i2"), ("index", "u1"), ("count", "u1")])
@@ -62,28 +64,18 @@ def encode_rab_all(ids: np.ndarray, ranges_m: np.ndarray, bearings_rad: np.ndarr
                    anonymous: bool = False) -> tuple[bytes, list[int]]:
     """``encode_rab`` for every robot at once. ids, ranges_m, bearings_rad (K,): all readings,
     robot by robot; counts (N,): readings of each robot. Returns one byte string and (N + 1,)
-    offsets: robot i's frames are ``data[off[i]:off[i + 1]]``, byte for byte ``encode_rab``'s."""
-    counts = np.asarray(counts, dtype=np.int64)
+    offsets: robot i's frames are ``data[off[i]:off[i + 1]]``, byte for byte ``encode_rab``'s
+    (written in C, hostsim/_kernels.c; a test compares the two)."""
+    counts = np.ascontiguousarray(counts, dtype=np.int64)
     if counts.size and counts.max() > 255:
         raise ValueError("a range-and-bearing set holds at most 255 readings")
-    slots = np.maximum(counts, 1)                   # nobody seen: one frame with count 0
-    ends = np.cumsum(slots)
-    rec = np.zeros(int(ends[-1]) if len(ends) else 0, RAB_DTYPE)
-    rec["can_id"] = m.RabReading.CAN_ID
-    rec["dlc"] = m.RabReading.FMT.size
     k = len(ids)
-    if k:
-        first = ends - slots                        # each robot's first slot
-        pos = np.arange(k) - np.repeat(np.cumsum(counts) - counts, counts)   # index within its set
-        at = np.repeat(first, counts) + pos
-        rec["robot_id"][at] = m.ANONYMOUS_ID if anonymous else ids
-        rec["range_mm"][at] = np.clip(np.rint(ranges_m * m.RANGE_SCALE), 0, 0xFFFF)
-        rec["bearing"][at] = np.clip(np.rint(bearings_rad * m.BEARING_SCALE), -32767, 32767)
-        rec["index"][at] = pos
-        rec["count"][at] = np.repeat(counts, counts)
+    data = encode_rab_frames(np.ascontiguousarray(ids, dtype=np.int64), np.ascontiguousarray(ranges_m, dtype=np.float64),
+                             np.ascontiguousarray(bearings_rad, dtype=np.float64), counts, k, len(counts),
+                             m.ANONYMOUS_ID if anonymous else -1, m.RabReading.CAN_ID, m.RANGE_SCALE, m.BEARING_SCALE)
     off = [0]
-    off.extend((ends * RAB_DTYPE.itemsize).tolist())
-    return rec.tobytes(), off
+    off.extend((np.cumsum(np.maximum(counts, 1)) * RAB_DTYPE.itemsize).tolist())
+    return data, off
 
 
 def encode_proximity_all(ranges_m: np.ndarray) -> tuple[bytes, int]:

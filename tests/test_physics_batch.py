@@ -187,3 +187,29 @@ def test_proximity_ring_is_every_ray_against_every_body_bit_for_bit(seed, n, bea
     origins = np.repeat(p[:, :2], beams, axis=0) + R * np.column_stack([np.cos(angles), np.sin(angles)])
     brute = world.raycast(origins, angles, 2.0, extra_circles=(p[:, :2], R)).reshape(n, beams)
     assert np.array_equal(ring.read(p, world, R, None), brute)
+
+
+def test_the_c_rab_encoder_rounds_and_clips_as_numpy_does():
+    """encode_rab_all (C) against encode_rab (numpy) where they could part: half millimetres and
+    half bearing units (round half to even), ranges past 65.535 m, bearings past +-pi, signed
+    zeros, empty sets, a full set of 255, anonymous ids."""
+    from bus import messages as m
+    from hostsim.devices import encode_rab, encode_rab_all
+    half_mm = np.array([0.0, -0.0, 0.0005, 0.0015, 0.0025, 65.5345, 65.5355, 70.0, 1e9, -1.0])
+    unit = 1.0 / m.BEARING_SCALE
+    half_b = np.array([0.0, -0.0, 0.5 * unit, 1.5 * unit, -2.5 * unit, np.pi, -np.pi, 4.0, -4.0, 32766.5 * unit])
+    counts = np.array([10, 0, 10, 255, 0])
+    k = int(counts.sum())
+    rng = np.random.default_rng(4)
+    r = np.concatenate([half_mm, half_b[::-1] + 1.0, rng.uniform(0, 80, 255)])
+    b = np.concatenate([half_b, half_b * -1.0, rng.uniform(-3.5, 3.5, 255)])
+    ids = rng.integers(0, 2000, k)
+    starts = np.concatenate([[0], np.cumsum(counts)])
+    for anonymous in (False, True):
+        data, off = encode_rab_all(ids, r, b, counts, anonymous)
+        assert len(data) == off[-1] == 11 * int(np.maximum(counts, 1).sum())
+        for i in range(len(counts)):
+            sl = slice(starts[i], starts[i + 1])
+            assert data[off[i]:off[i + 1]] == encode_rab(ids[sl], r[sl], b[sl], anonymous)
+    with pytest.raises(ValueError):
+        encode_rab_all(ids[:256], r[:256], b[:256], np.array([256]))
