@@ -7,7 +7,8 @@
  * -ffp-contract=off (no fused multiply-add) and without -ffast-math: IEEE double arithmetic and
  * the C library's sin and cos, the ones numpy calls.
  *
- * encode_rab_frames writes the range-and-bearing frames of every robot (numpy's record arrays paid
+ * encode_rab_frames and encode_status_frames write the range-and-bearing and the motor
+ * controllers' frames of every robot (numpy's record arrays paid
  * a call per field per tick; the frame layout is the catalogue's, byte for byte).
  *
  * Arrays arrive as C-contiguous buffers (float64, or bool as one byte); their sizes are checked
@@ -16,6 +17,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <stdint.h>
 #include <string.h>
 
 static int check_len(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
@@ -213,10 +215,78 @@ done:
     return result;
 }
 
+static unsigned char *put_u16(unsigned char *o, unsigned int v) { o[0] = v & 0xFF; o[1] = (v >> 8) & 0xFF; return o + 2; }
+static unsigned char *put_u32(unsigned char *o, unsigned long v)
+{
+    o[0] = v & 0xFF; o[1] = (v >> 8) & 0xFF; o[2] = (v >> 16) & 0xFF; o[3] = (v >> 24) & 0xFF;
+    return o + 4;
+}
+static unsigned char *put_f32(unsigned char *o, double x)
+{
+    float f = (float)x;                  /* numpy's float64 -> float32 cast: round to nearest */
+    uint32_t bits;
+    memcpy(&bits, &f, 4);
+    return put_u32(o, bits);
+}
+
+/* encode_status_frames(counts, vel_rev_s, errors, states, n, cpr, heartbeat, ids) -> bytes
+ * Every robot's motor-controller frames, robot by robot, per wheel (left, right): ENCODER_COUNT
+ * (shadow count, count in cpr = count mod cpr, floor-mod as numpy's), ENCODER_ESTIMATES (count /
+ * cpr and the velocity, as float32) and, with heartbeat, HEARTBEAT (axis error, axis state, 0, 0).
+ * counts, errors, states int64 and vel_rev_s float64, all (n, 2); ids the six frame ids (count,
+ * estimates, heartbeat of the left wheel, then of the right). Byte for byte
+ * hostsim.devices.MotorBoard.status_all's numpy records (integers wrap as numpy's casts do). */
+static PyObject *encode_status_frames(PyObject *self, PyObject *args)
+{
+    Py_buffer cnt, vel, err, st;
+    Py_ssize_t n;
+    long long cpr;
+    int heartbeat;
+    long id[6];
+    if (!PyArg_ParseTuple(args, "y*y*y*y*nLp(llllll)", &cnt, &vel, &err, &st, &n, &cpr, &heartbeat,
+                          &id[0], &id[1], &id[2], &id[3], &id[4], &id[5]))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&cnt, 2 * n, 8, "counts") || check_len(&vel, 2 * n, 8, "vel_rev_s") ||
+        check_len(&err, 2 * n, 8, "errors") || check_len(&st, 2 * n, 8, "states"))
+        goto done;
+    if (cpr <= 0) {
+        PyErr_SetString(PyExc_ValueError, "cpr must be > 0");
+        goto done;
+    }
+    Py_ssize_t per_wheel = 2 * 11 + (heartbeat ? 10 : 0);
+    result = PyBytes_FromStringAndSize(NULL, n * 2 * per_wheel);
+    if (result == NULL)
+        goto done;
+    unsigned char *o = (unsigned char *)PyBytes_AS_STRING(result);
+    const long long *c = (const long long *)cnt.buf, *e = (const long long *)err.buf, *s = (const long long *)st.buf;
+    const double *v = (const double *)vel.buf;
+    for (Py_ssize_t a = 0; a < 2 * n; a++) {
+        int w = (int)(a % 2);
+        long long count = c[a], in_cpr = count % cpr;
+        if (in_cpr < 0) in_cpr += cpr;                         /* numpy's % takes the divisor's sign */
+        o = put_u16(o, (unsigned int)id[3 * w]); *o++ = 8;
+        o = put_u32(o, (unsigned long)(uint32_t)count);
+        o = put_u32(o, (unsigned long)(uint32_t)in_cpr);
+        o = put_u16(o, (unsigned int)id[3 * w + 1]); *o++ = 8;
+        o = put_f32(o, (double)count / (double)cpr);
+        o = put_f32(o, v[a]);
+        if (heartbeat) {
+            o = put_u16(o, (unsigned int)id[3 * w + 2]); *o++ = 7;
+            o = put_u32(o, (unsigned long)(uint32_t)e[a]);
+            *o++ = (unsigned char)s[a]; *o++ = 0; *o++ = 0;
+        }
+    }
+done:
+    PyBuffer_Release(&cnt); PyBuffer_Release(&vel); PyBuffer_Release(&err); PyBuffer_Release(&st);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
     {"encode_rab_frames", encode_rab_frames, METH_VARARGS, "Every robot's RAB_READING bundle frames."},
+    {"encode_status_frames", encode_status_frames, METH_VARARGS, "Every robot's motor-controller frames."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -18,7 +18,7 @@ import numpy as np
 from bus import messages as m
 from bus.frames import pack, unpack
 
-from ._kernels import encode_rab_frames
+from ._kernels import encode_rab_frames, encode_status_frames
 
 # Bundle frame header (u16 can_id, u8 dlc) followed by RabReading's layout "HHhBB".
 RAB_DTYPE = np.dtype([("can_id", "<u2"), ("dlc", "u1"), ("robot_id", "<u2"), ("range_mm", "<u2"),
@@ -107,6 +107,8 @@ def _status_dtype(heartbeat: bool) -> np.dtype:
 
 
 _STATUS_DTYPES = {hb: _status_dtype(hb) for hb in (False, True)}
+_STATUS_IDS = tuple(m.odrive_id(node, cls.CMD) for node in m.WHEEL_NODES
+                    for cls in (m.EncoderCount, m.EncoderEstimates, m.Heartbeat))
 
 
 class MotorBoard:
@@ -144,30 +146,18 @@ class MotorBoard:
 
     def status_all(self, heartbeat: bool, counts: np.ndarray | None = None) -> tuple[bytes, int] | None:
         """``status_bundles`` for every robot as one byte string and the length of each robot's
-        part, byte for byte the same; None when a controller is dead (it sends nothing, so the
-        parts differ in length: use ``status_bundles``)."""
+        part, byte for byte the same (written in C, hostsim/_kernels.c, in the layout of
+        ``_status_dtype``; a test compares them); None when a controller is dead (it sends
+        nothing, so the parts differ in length: use ``status_bundles``)."""
         if self.dead.any():
             return None
         counts = self.motors.encoder_counts() if counts is None else counts
-        dt = _STATUS_DTYPES[bool(heartbeat)]
-        rec = np.zeros(len(counts), dt)
-        vel_rev_s = self.motors.velocity_rad_s / TWO_PI
-        for w, node in enumerate(m.WHEEL_NODES):
-            c = counts[:, w]
-            rec[f"c_id{w}"] = m.odrive_id(node, m.EncoderCount.CMD)
-            rec[f"c_dlc{w}"] = m.EncoderCount.FMT.size
-            rec[f"count{w}"] = c
-            rec[f"in_cpr{w}"] = c % self.cpr
-            rec[f"e_id{w}"] = m.odrive_id(node, m.EncoderEstimates.CMD)
-            rec[f"e_dlc{w}"] = m.EncoderEstimates.FMT.size
-            rec[f"pos{w}"] = c / self.cpr
-            rec[f"vel{w}"] = vel_rev_s[:, w]
-            if heartbeat:
-                rec[f"h_id{w}"] = m.odrive_id(node, m.Heartbeat.CMD)
-                rec[f"h_dlc{w}"] = m.Heartbeat.FMT.size
-                rec[f"error{w}"] = self.motors.axis_error[:, w]
-                rec[f"state{w}"] = self.motors.axis_state[:, w]
-        return rec.tobytes(), dt.itemsize
+        mot = self.motors
+        data = encode_status_frames(np.ascontiguousarray(counts, dtype=np.int64), mot.velocity_rad_s / TWO_PI,
+                                    np.ascontiguousarray(mot.axis_error, dtype=np.int64),
+                                    np.ascontiguousarray(mot.axis_state, dtype=np.int64), len(counts), int(self.cpr),
+                                    bool(heartbeat), _STATUS_IDS)
+        return data, _STATUS_DTYPES[bool(heartbeat)].itemsize
 
     def set_input_vel(self, i: int, node: int, input_vel_rev_s: float, t_s: float) -> None:
         """``apply`` of a Set_Input_Vel frame (its velocity field), without the message object."""
