@@ -7,6 +7,7 @@
  * -ffp-contract=off (no fused multiply-add) and without -ffast-math: IEEE double arithmetic and
  * the C library's sin and cos, the ones numpy calls.
  *
+ * ray_segments_min casts the proximity beams against the walls and obstacle edges.
  * encode_rab_frames and encode_status_frames write the range-and-bearing and the motor
  * controllers' frames of every robot (numpy's record arrays paid
  * a call per field per tick; the frame layout is the catalogue's, byte for byte).
@@ -20,6 +21,11 @@
 #include <stdint.h>
 #include <string.h>
 
+/* np.maximum and np.minimum of two doubles, as numpy computes them: NaN in a propagates, and a
+ * tie (+0.0 against -0.0) gives the second argument. */
+static inline double np_max(double a, double b) { return (a > b || a != a) ? a : b; }
+static inline double np_min(double a, double b) { return (a < b || a != a) ? a : b; }
+
 static int check_len(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
 {
     if (b->len != items * itemsize) {
@@ -32,8 +38,8 @@ static int check_len(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const 
 /* motor_substeps(out, target, alpha, dv_max, vmax, stop_eps, stopping, stuck, position, dt_s,
  *                n_steps, n_axes)
  * out (n_steps + 1, n_axes) float64: row 0 the velocities at the start, rows 1.. written.
- * Per substep: dv = (target - v) * alpha clipped to +-dv_max (max, then min, as np.maximum and
- * np.minimum: a tie or a NaN keeps dv); v + dv clipped to +-vmax; an axis whose target is 0
+ * Per substep: dv = (target - v) * alpha clipped to +-dv_max (np.maximum, then np.minimum);
+ * v + dv clipped to +-vmax; an axis whose target is 0
  * (stopping) and slower than stop_eps stops; a stuck axis holds 0. position gains
  * 0.5 * (v_k + v_k+1) * dt_s per substep, in order (0.0 for a stuck axis). */
 static PyObject *motor_substeps(PyObject *self, PyObject *args)
@@ -55,12 +61,8 @@ static PyObject *motor_substeps(PyObject *self, PyObject *args)
     for (Py_ssize_t a = 0; a < n; a++) {
         double v = o[a], pos = p[a], tgt = t[a];
         for (Py_ssize_t k = 0; k < n_steps; k++) {
-            double dv = (tgt - v) * alpha;
-            if (dv < -dv_max) dv = -dv_max;
-            if (dv > dv_max) dv = dv_max;
-            double nv = v + dv;
-            if (nv < -vmax) nv = -vmax;
-            if (nv > vmax) nv = vmax;
+            double dv = np_min(np_max((tgt - v) * alpha, -dv_max), dv_max);
+            double nv = np_min(np_max(v + dv, -vmax), vmax);
             if (stop[a] && fabs(nv) < stop_eps) nv = 0.0;
             if (hold[a]) {
                 nv = 0.0;
@@ -141,13 +143,7 @@ done:
 }
 
 /* np.clip(np.rint(x), lo, hi) as numpy computes it: rint (round half to even), then the bounds. */
-static double rint_clip(double x, double lo, double hi)
-{
-    double v = rint(x);
-    if (v < lo) v = lo;        /* np.maximum then np.minimum */
-    if (v > hi) v = hi;
-    return v;
-}
+static double rint_clip(double x, double lo, double hi) { return np_min(np_max(rint(x), lo), hi); }
 
 /* encode_rab_frames(ids, ranges_m, bearings_rad, counts, n_readings, n_robots, anonymous_id,
  *                   can_id, range_scale, bearing_scale) -> bytes
@@ -282,11 +278,60 @@ done:
     return result;
 }
 
+/* ray_segments_min(o, d, a, b, best, m, s, eps)
+ * Lowers best (m,) to each ray's nearest hit on the segments: rays o + t d (o, d (m, 2)),
+ * segments a -> b (a, b (s, 2)). hostsim.world._ray_segments' arithmetic: with e = b - a and
+ * w = a - o, denom = d x e (a parallel segment, denom 0, is never hit), t = (w x e) / denom,
+ * u = (w x d) / denom; a hit needs t >= -eps and 0 <= u <= 1 and reads max(t, 0); the nearest
+ * hit wins, and best keeps its value unless the hit is nearer (np.minimum). */
+static PyObject *ray_segments_min(PyObject *self, PyObject *args)
+{
+    Py_buffer ob, db, ab, bb, best;
+    Py_ssize_t m, ns;
+    double eps;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*w*nnd", &ob, &db, &ab, &bb, &best, &m, &ns, &eps))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&ob, 2 * m, 8, "o") || check_len(&db, 2 * m, 8, "d") || check_len(&ab, 2 * ns, 8, "a") ||
+        check_len(&bb, 2 * ns, 8, "b") || check_len(&best, m, 8, "best"))
+        goto done;
+    const double *o = (const double *)ob.buf, *d = (const double *)db.buf;
+    const double *a = (const double *)ab.buf, *b = (const double *)bb.buf;
+    double *out = (double *)best.buf;
+    for (Py_ssize_t i = 0; i < m; i++) {
+        double ox = o[2 * i], oy = o[2 * i + 1], dx = d[2 * i], dy = d[2 * i + 1];
+        double near = INFINITY;
+        for (Py_ssize_t k = 0; k < ns; k++) {
+            double ex = b[2 * k] - a[2 * k], ey = b[2 * k + 1] - a[2 * k + 1];
+            double wx = a[2 * k] - ox, wy = a[2 * k + 1] - oy;
+            double denom = dx * ey - dy * ex;
+            if (denom == 0.0)
+                continue;
+            double t = (wx * ey - wy * ex) / denom;
+            double u = (wx * dy - wy * dx) / denom;
+            if (t >= -eps && u >= 0.0 && u <= 1.0) {
+                double v = t > 0.0 ? t : 0.0;         /* np.maximum(t, 0.0): +0.0 for -0.0 */
+                if (!(near <= v))                     /* np.min: the smaller */
+                    near = v;
+            }
+        }
+        if (!(out[i] <= near))                        /* np.minimum(best, near) */
+            out[i] = near;
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&ob); PyBuffer_Release(&db); PyBuffer_Release(&ab); PyBuffer_Release(&bb);
+    PyBuffer_Release(&best);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
     {"encode_rab_frames", encode_rab_frames, METH_VARARGS, "Every robot's RAB_READING bundle frames."},
     {"encode_status_frames", encode_status_frames, METH_VARARGS, "Every robot's motor-controller frames."},
+    {"ray_segments_min", ray_segments_min, METH_VARARGS, "Rays against segments: the nearest hits."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -22,6 +22,7 @@ from typing import Sequence, Union
 
 import numpy as np
 
+from hostsim._kernels import ray_segments_min
 from hostsim.motion import Motion, make_motion
 
 OVERLAP_TOL_M = 1e-9      # relaxation stops once no overlap is deeper than this
@@ -547,7 +548,8 @@ class World:
             return best
         d = np.column_stack([np.cos(ang), np.sin(ang)])
         if len(self._ray_a):
-            best = np.minimum(best, _ray_segments(o, d, self._ray_a, self._ray_b))
+            ray_segments_min(np.ascontiguousarray(o), np.ascontiguousarray(d), self._ray_a, self._ray_b, best,
+                             len(o), len(self._ray_a), RAY_EPS_M)
         circles = [(self._circ_c, self._circ_r)]
         if extra_circles is not None:
             centres = np.asarray(extra_circles[0], dtype=np.float64).reshape(-1, 2)
@@ -692,19 +694,6 @@ def _surface(xy, rows, gap, nx, ny, kind, feature_ids, push, contacts, planes) -
         idx = rows[a]
         planes.append((idx, ax, ay, ax * xy[idx, 0] + ay * xy[idx, 1] - gap[a, f]))
     return float(depth.max(initial=0.0))
-
-
-def _ray_segments(o, d, a, b) -> np.ndarray:
-    """Nearest hit distance (M,) of rays o + t*d (o, d: (M, 2)) on segments a->b (S, 2)."""
-    ox, oy, dx, dy = o[:, 0, None], o[:, 1, None], d[:, 0, None], d[:, 1, None]
-    ex, ey = (b[:, 0] - a[:, 0])[None, :], (b[:, 1] - a[:, 1])[None, :]
-    wx, wy = a[None, :, 0] - ox, a[None, :, 1] - oy
-    denom = _cross(dx, dy, ex, ey)                     # 0 when ray and segment are parallel
-    safe = np.where(denom == 0.0, 1.0, denom)
-    t = _cross(wx, wy, ex, ey) / safe
-    s = _cross(wx, wy, dx, dy) / safe
-    hit = (denom != 0.0) & (t >= -RAY_EPS_M) & (s >= 0.0) & (s <= 1.0)
-    return np.min(np.where(hit, np.maximum(t, 0.0), np.inf), axis=1)
 
 
 _RAY_CIRCLES_DIRECT = 4096   # ray-circle pairs up to which _ray_circles tests every pair
