@@ -15,6 +15,8 @@ from firmware_py.app import APPS, Command, Geometry, Neighbour, Observation
 from firmware_py.apps.lft import Lft, arc_contact, lft_lateral, lft_longitudinal
 from tools import metrics as mt
 from tools.inprocess import run_swarm
+
+from synthetic import still
 from tools.results import SLOT_SERIES
 
 GEO = Geometry()
@@ -28,28 +30,6 @@ def wrap(a: float) -> float:
 def make(n=3, params=None):
     return [Lft(i, n, dict(params or {}), GEO, random.Random(7000 + i)) for i in range(n)]
 
-
-def still(apps, poses, ticks, pose_ids=(0,), beams=36, prox_max_m=3.0):
-    """Step every app ``ticks`` times on fixed poses (synthetic inputs, nobody moves): the exact
-    range and bearing of every other robot, a clear proximity ring, the localisation for
-    ``pose_ids``, each tick's broadcasts delivered at the next. Returns the last tick's
-    observations and commands."""
-    p = np.asarray(poses, dtype=float)
-    inbox: list[list] = [[] for _ in apps]
-    for k in range(ticks):
-        obs, cmds = [], []
-        for i, app in enumerate(apps):
-            nbs = [Neighbour(j, math.hypot(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]),
-                             wrap(math.atan2(p[j, 1] - p[i, 1], p[j, 0] - p[i, 0]) - p[i, 2]))
-                   for j in range(len(apps)) if j != i]
-            o = Observation(tick=k, t_s=0.1 * k, dt_s=0.1, neighbours=nbs, proximity_m=[prox_max_m] * beams,
-                            proximity_max_m=prox_max_m, radio=inbox[i],
-                            pose=tuple(p[i]) if i in pose_ids else None)
-            obs.append(o)
-            cmds.append(app.step(o))
-        inbox = [[(j, c.radio) for j, c in enumerate(cmds) if j != i and c.radio is not None]
-                 for i in range(len(apps))]
-    return obs, cmds
 
 
 # ---------------------------------------------------------------------------- contract
@@ -119,7 +99,7 @@ def test_heading_alignment_sign():
         p1, p2 = [(c * a - s * b, s * a + c * b) for a, b in ((-0.866, 0.5), (-0.866, -0.5))]
         poses = [[0, 0, psi], [p1[0], p1[1], 0.0], [p2[0], p2[1], 0.0]]
         apps = make()
-        still(apps, poses, 2)                    # tick 0: bearings out, tick 1: psi (nobody moved)
+        still(apps, poses, 2, pose_ids=(0,))     # tick 0: bearings out, tick 1: psi (nobody moved)
         f = apps[1]
         assert f.psi == pytest.approx(psi, abs=1e-3)
         # Only the kappa l (e(psi) - e_x) term is left: P's target is l ahead along the leader.
@@ -135,7 +115,7 @@ def test_formation_pulls_toward_the_slot():
         poses[1][0] += dx
         poses[1][1] += dy
         apps = make()
-        still(apps, poses, 2)
+        still(apps, poses, 2, pose_ids=(0,))
         ux, uy = apps[1].u                                             # body frame = world here
         assert ux * -dx + uy * -dy > 0.9 * math.hypot(ux, uy) * math.hypot(dx, dy)
 
@@ -153,7 +133,7 @@ def test_followers_never_read_the_pose():
             pass
 
     apps = make()
-    still(apps, TRIANGLE, 3)
+    still(apps, TRIANGLE, 3, pose_ids=(0,))
     f = apps[1]
     obs = NoPose(tick=5, t_s=0.5, dt_s=0.1,
                  neighbours=[Neighbour(0, 1.0, 0.5), Neighbour(2, 1.0, -1.0)],
@@ -169,7 +149,7 @@ def wall_ring(k=36, dist=1.2, half_rad=0.8, pmax=3.0):
 
 def test_eta_and_slot_react_to_obstacles_not_robots():
     apps = make()
-    still(apps, TRIANGLE, 1)
+    still(apps, TRIANGLE, 1, pose_ids=(0,))
     f = apps[1]
     base = dict(dt_s=0.1, proximity_max_m=3.0,
                 neighbours=[Neighbour(0, 1.0, math.atan2(-0.5, 0.866)), Neighbour(2, 1.0, -math.pi / 2)])
@@ -262,7 +242,7 @@ def test_leader_keeps_clear_of_an_obstacle_on_its_path():
 # ---------------------------------------------------------------------------- radio
 def test_payload_layout_and_size():
     apps = make(9, {"slot_min_sep_m": 0.0})     # eq. 11 cannot keep a 9-wedge's eq. 9 (docs)
-    _, cmds = still(apps, [[-k * 0.7, 0.6 * (k % 3), 0.0] for k in range(9)], 1)
+    _, cmds = still(apps, [[-k * 0.7, 0.6 * (k % 3), 0.0] for k in range(9)], 1, pose_ids=(0,))
     assert max(len(c.radio) for c in cmds) <= 40                      # the radio's frame
     pay = cmds[1].radio
     tag, eta, sf, sl, v, w, psi, hops, cnt = struct.unpack_from("<BBhhhhhBB", pay)
@@ -281,7 +261,7 @@ MALFORMED = [
 
 def test_malformed_payloads_are_ignored_whole():
     apps = make()
-    obs, _ = still(apps, TRIANGLE, 1)
+    obs, _ = still(apps, TRIANGLE, 1, pose_ids=(0,))
     f = apps[2]
     before = (list(f._rx_t), list(f._rx_slot))
     obs = obs[2]

@@ -17,6 +17,8 @@ from firmware_py.apps.observer_lf import ObserverLf, apf_coefficient, omega_fact
 
 from tools.inprocess import run_swarm
 
+from synthetic import still
+
 GEO = Geometry()
 CHAIN = {"graph_edges": [[1, 2], [1, 3], [2, 4]], "pinned": [1]}     # only 1 hears the leader
 
@@ -34,26 +36,6 @@ def start_poses(apps, jitter=True):
     return [[o[0] - 0.3 * (i > 0 and jitter), o[1] + 0.2 * (i % 2 and jitter), 0.0]
             for i, o in enumerate(offs)]
 
-
-def still(apps, poses, ticks, beams=36, prox_max_m=3.0):
-    """Step every app ``ticks`` times on fixed poses (synthetic inputs, nobody moves): exact
-    range, bearing and localisation, a clear proximity ring, each tick's broadcasts delivered at
-    the next. Returns the last tick's observations and commands."""
-    p = np.asarray(poses, dtype=float)
-    inbox: list[list] = [[] for _ in apps]
-    for k in range(ticks):
-        obs, cmds = [], []
-        for i, app in enumerate(apps):
-            nbs = [Neighbour(j, math.hypot(p[j, 0] - p[i, 0], p[j, 1] - p[i, 1]),
-                             wrap(math.atan2(p[j, 1] - p[i, 1], p[j, 0] - p[i, 0]) - p[i, 2]))
-                   for j in range(len(apps)) if j != i]
-            o = Observation(tick=k, t_s=0.1 * k, dt_s=0.1, neighbours=nbs, proximity_m=[prox_max_m] * beams,
-                            proximity_max_m=prox_max_m, radio=inbox[i], pose=tuple(p[i]))
-            obs.append(o)
-            cmds.append(app.step(o))
-        inbox = [[(j, c.radio) for j, c in enumerate(cmds) if j != i and c.radio is not None]
-                 for i in range(len(apps))]
-    return obs, cmds
 
 
 def errors(tick, sim, apps, rows):

@@ -2,8 +2,6 @@
 World.first_touch, Simulator.advance's fast path) against the substep-by-substep code it
 replaces: bit for bit, on random states, including watchdog expiry, stuck wheels, contacts,
 walls, polygons and moving obstacles."""
-import dataclasses
-
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
