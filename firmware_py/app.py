@@ -11,7 +11,7 @@ import random
 from dataclasses import dataclass, field
 
 from .control.angles import reverse_gear, wrap_angle  # noqa: F401  (part of the app contract)
-from .params import ParamSpec
+from .params import ParamSpec, robot_defaults
 
 
 @dataclass(slots=True)
@@ -127,6 +127,28 @@ class App:
         self.params = params
         self.geometry = geometry
         self.rng = rng
+
+    def configure(self, params: dict) -> dict:
+        """The app's parameters, merged and checked (``validate_params``), those of ROBOT_PARAMS
+        defaulting to the robot's Geometry, kept as ``self.cfg``; a robot id outside 0..n-1 is
+        refused. What every app's constructor starts with."""
+        n = self.n_robots
+        p = robot_defaults(self.validate_params(params, n), params, self.geometry, self.ROBOT_PARAMS)
+        if n < 1 or not 0 <= self.robot_id < n:
+            raise ValueError(f"{self.name}: robot id {self.robot_id} outside 0..{n - 1}")
+        self.cfg = p
+        return p
+
+    def wheel_limits(self, v_max_frac: float) -> None:
+        """The drive constants the control step reads as attributes: body radius ``_body``, wheel
+        radius ``_r_w``, half the axle ``_half_axle``, the wheel speed cap ``_w_wheel`` and the
+        speed the app allows itself, ``_v_max`` = v_max_frac of the robot's top speed."""
+        g = self.geometry
+        self._body = g.body_radius_m
+        self._r_w = g.wheel_radius_m
+        self._half_axle = 0.5 * g.axle_m
+        self._w_wheel = g.max_wheel_speed_rad_s
+        self._v_max = float(v_max_frac) * g.max_speed_mps
 
     def step(self, obs: Observation) -> Command:  # pragma: no cover - abstract
         raise NotImplementedError

@@ -14,7 +14,7 @@ from ..control.avoid import hits_robot, keep_right
 from ..control.consensus import majority, mirror_pull, total_energy, turn_sign
 from ..control.drive import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params
 from ..control.radio import decode_state, encode_state, finite_pose
-from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, robot_defaults
+from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec
 
 _TINY = 1e-12
 _KIND_NONE, _KIND_ADJ, _KIND_DIAG = formation.KIND_NONE, formation.KIND_ADJ, formation.KIND_DIAG
@@ -83,12 +83,9 @@ class ApPolygon(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
-        self.cfg = p
+        p = self.configure(params)
         n = n_robots
         d = float(p["edge_m"])
-        if n < 1 or not 0 <= robot_id < n:
-            raise ValueError(f"ap-polygon: robot id {robot_id} outside 0..{n - 1}")
         self._k = float(p["tension_k"])
         self._g = float(p["gain_per_s"])
         self._v_max = float(p["v_max_frac"]) * geometry.max_speed_mps

@@ -15,7 +15,7 @@ from ..control.drive import stop_speed
 from ..control.lattice import (dist as _dist, first_in_sector, in_sector, local_interaction,  # noqa: F401
                                passage, second as _second, unification)
 from ..control.sensing import Pt as _Pt, nearest_goal, open_beams, points
-from ..params import POSITIVE, ParamSpec, robot_defaults
+from ..params import POSITIVE, ParamSpec
 
 _GOV_MARGIN = 1.0 + 1e-9     # _govern's early exit: a bound this far above the budget cannot lower it
 _TINY = 1e-9
@@ -98,8 +98,7 @@ class FishSchool(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
-        self.cfg = p
+        p = self.configure(params)
         self._du = float(p["d_u_m"])
         self._sb = float(p["sensing_boundary_m"])
         self._dv = float(p["virtual_distance_m"])

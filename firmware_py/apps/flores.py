@@ -13,7 +13,7 @@ import operator
 from ..app import App, Command, Observation, radio_items, register
 from ..control.drive import DRIVE_DEFAULTS, DRIVE_RANGES, DRIVE_ROBOT_PARAMS, drive_from_params
 from ..control.radio import decode_pose, encode_pose, finite_pose
-from ..params import POSITIVE, ParamError, ParamSpec, robot_defaults
+from ..params import POSITIVE, ParamError, ParamSpec
 
 _S3 = math.sqrt(3.0)
 _CHOICES = {"saturation": ("tanh", "sat")}
@@ -89,11 +89,8 @@ class Flores(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
-        self.cfg = p
+        p = self.configure(params)
         n = n_robots
-        if n < 1 or not 0 <= robot_id < n:
-            raise ValueError(f"flores: robot id {robot_id} outside 0..{n - 1}")
         self._mu = float(p["mu_mps"])
         self._tanh = p["saturation"] == "tanh"
         self._s = float(p["saturation_scale_m"])

@@ -20,7 +20,7 @@ from ..control.paths import WaypointPath
 from ..control.radio import HOPS_NONE as _HOPS_NONE, LFT_MAX_ENTRIES, decode_lft, encode_lft
 from ..control.transform import (choose_lon_eta, closest_slots, formation_slots, lft_lateral,
                                  lft_longitudinal, sig as _sig)
-from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, at_least, between, per_robot, robot_defaults
+from ..params import NON_NEGATIVE, POSITIVE, UNIT, ParamError, ParamSpec, at_least, between, per_robot
 
 _CHOICES: dict = {}
 
@@ -112,11 +112,8 @@ class Lft(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = robot_defaults(self.validate_params(params, n_robots), params, geometry, self.ROBOT_PARAMS)
-        self.cfg = p
+        p = self.configure(params)
         n = n_robots
-        if n < 1 or not 0 <= robot_id < n:
-            raise ValueError(f"lft: robot id {robot_id} outside 0..{n - 1}")
         self._lid = int(p["leader_id"])
         self.is_leader = robot_id == self._lid
         self.slots0, self.col_lon = formation_slots(n, self._lid, p["slots"], float(p["side_m"]),
@@ -136,12 +133,7 @@ class Lft(App):
         self.lon_eta = lon_eta
         self.min_slot_separation = best
 
-        g = geometry
-        self._body = g.body_radius_m
-        self._r_w = g.wheel_radius_m
-        self._half_axle = 0.5 * g.axle_m
-        self._w_wheel = g.max_wheel_speed_rad_s
-        self._v_max = float(p["v_max_frac"]) * g.max_speed_mps
+        self.wheel_limits(p["v_max_frac"])
         self._ku = float(p["gain_u"])
         self._kphi = float(p["gain_phi"])
         self._w_lo = float(p["weight_low"])

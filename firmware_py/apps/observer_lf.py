@@ -101,11 +101,8 @@ class ObserverLf(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = self.validate_params(params, n_robots)
-        self.cfg = p
+        p = self.configure(params)
         n = n_robots
-        if n < 1 or not 0 <= robot_id < n:
-            raise ValueError(f"observer-lf: robot id {robot_id} outside 0..{n - 1}")
         self._lid = lid = int(p["leader_id"])
         self.is_leader = robot_id == lid
         offs = p["offsets"]
@@ -146,12 +143,7 @@ class ObserverLf(App):
         self._k2 = float(p["ctrl_k2"])
         self._track_max = max(float(p["track_error_max_m"]), 1e-6)
         self._form = p["omega_form"]
-        g = geometry
-        self._body = g.body_radius_m
-        self._r_w = g.wheel_radius_m
-        self._half_axle = 0.5 * g.axle_m
-        self._w_wheel = g.max_wheel_speed_rad_s
-        self._v_max = float(p["v_max_frac"]) * g.max_speed_mps
+        self.wheel_limits(p["v_max_frac"])
         self._rr = float(p["apf_robot_r_m"])
         self._rR = float(p["apf_robot_R_m"])
         self._or = float(p["apf_obstacle_r_m"])

@@ -104,12 +104,9 @@ class RfPolygon(App):
 
     def __init__(self, robot_id, n_robots, params, geometry, rng) -> None:
         super().__init__(robot_id, n_robots, params, geometry, rng)
-        p = self.validate_params(params, n_robots)
-        self.cfg = p                                   # merged parameters (read only)
+        p = self.configure(params)                     # merged parameters (read only): self.cfg
         n = n_robots
         d = float(p["edge_m"])
-        if n < 1 or not 0 <= robot_id < n:
-            raise ValueError(f"rf-polygon: robot id {robot_id} outside 0..{n - 1}")
 
         # Law constants.
         self._k = float(p["tension_k"])
