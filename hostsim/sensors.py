@@ -14,7 +14,8 @@ from typing import Sequence
 import numpy as np
 
 from hostsim.kinematics import wrap_angle
-from hostsim.world import World, ray_circle_pairs
+from hostsim.rays import ray_circle_pairs
+from hostsim.world import World
 
 TWO_PI = 2.0 * math.pi
 
@@ -187,7 +188,7 @@ class ProximityRing:
         can enter body j (seen from robot i at distance |v| and bearing phi) only when
         |alpha - phi| <= asin(r / |v|). For each pair within reach only the beams in that window
         (widened by 1e-7 rad against rounding) are worked out, with the same arithmetic
-        (``world.ray_circle_pairs``) as any ray against any circle; every other beam provably
+        (``hostsim.rays.ray_circle_pairs``) as any ray against any circle; every other beam provably
         misses, so the readings are exactly those of testing every pair."""
         n, k = len(p), self.beams
         best = np.full(n * k, np.inf)
