@@ -97,7 +97,7 @@ class Host:
         self._suspects: dict[int, float] = {}     # real time: lost robots whose exit is awaited (wall deadline)
         self._hung: dict[int, float] = {}         # real time: robots in a scheduled hang (until this sim time)
         self._ov_before: dict[int, int] = {}      # real time: a hung robot's overrun count at its SIGSTOP
-        self._settle: dict[int, float] = {}       # ... and when the ticks it skipped have all been reported
+        self._settle: dict[int, int] = {}         # ... and the first tick whose answer carries every tick it skipped
         self.overruns_injected = np.zeros(self.n, dtype=np.int64)
         self._tick_wall = [0.0] * RTT_RING      # when each recent tick's bundles went out
         self._tick_no = [-1] * RTT_RING
@@ -179,16 +179,21 @@ class Host:
         self._event("up", rid, cause)
         self.log(f"robot {rid} back at t = {t:.2f} s ({cause})")
         if rid in self._ov_before:
-            self._settle[rid] = max(self._settle.get(rid, 0.0), t + 1.0)
+            self._settle[rid] = max(self._settle.get(rid, 0), self._next_tick())
+
+    def _next_tick(self) -> int:
+        """The control tick the host publishes next (called at a control tick, before it goes out)."""
+        return int(round(self.sim.t_s / self.control_dt))
 
     def _overruns(self, rid: int) -> int:
         return int(self.sim.robot_overruns[rid] + self.sim.overruns_banked[rid])
 
-    def _settle_overruns(self, t: float) -> None:
-        """Real time: the ticks a hung robot skipped are in its count once it has stepped again
-        (within a second of its return): they are the fault's, not the run's."""
-        for rid, due in list(self._settle.items()):
-            if due <= t:
+    def _settle_overruns(self) -> None:
+        """Real time: the ticks a hung robot skipped are in its count once it has answered a
+        tick sent after its resume (however long its session took to reconnect): they are the
+        fault's, not the run's."""
+        for rid, after in list(self._settle.items()):
+            if self.sim.last_done_tick[rid] >= after:
                 del self._settle[rid]
                 self.overruns_injected[rid] += max(0, self._overruns(rid) - self._ov_before.pop(rid))
 
@@ -227,7 +232,7 @@ class Host:
         """At a control tick: the process actions due now (scheduled, or restarts)."""
         t = self.sim.t_s + 1e-9
         if self._settle:
-            self._settle_overruns(t)
+            self._settle_overruns()
         while self.actions and self.actions[0].t_s <= t:
             a = self.actions.pop(0)
             if self.control is None or not self.control.managed(a.robot):
@@ -314,7 +319,7 @@ class Host:
             # a loss seen a little after the resume is still the hang's (the lease ran out in it)
             self._hung[rid] = self.sim.t_s + 3.0 * (self.lease_s or 0.0)
             if rid in self._ov_before:
-                self._settle[rid] = max(self._settle.get(rid, 0.0), self.sim.t_s + 1.0)
+                self._settle[rid] = max(self._settle.get(rid, 0), self._next_tick())
             return
         if self._held.get(rid) != cause:         # rebooted meanwhile: nothing to resume
             return
