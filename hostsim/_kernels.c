@@ -7,7 +7,8 @@
  * -ffp-contract=off (no fused multiply-add) and without -ffast-math: IEEE double arithmetic and
  * the C library's sin and cos, the ones numpy calls.
  *
- * ray_segments_min casts the proximity beams against the walls and obstacle edges.
+ * ray_segments_min and ray_bodies_min cast the proximity beams against the walls and obstacle
+ * edges and against the other robots' bodies.
  * encode_rab_frames and encode_status_frames write the range-and-bearing and the motor
  * controllers' frames of every robot (numpy's record arrays paid
  * a call per field per tick; the frame layout is the catalogue's, byte for byte).
@@ -326,12 +327,78 @@ done:
     return result;
 }
 
+/* ray_bodies_min(p, origins, d, best, n, k, range_m, r, eps)
+ * hostsim.sensors.ProximityRing._bodies: lowers best (n * k,) to the entry distance of each beam
+ * into another robot's body. Robots p (n, 3); beam b of robot i starts at origins[i k + b] on its
+ * rim, direction d[i k + b]. For each pair (i, j), j != i, in row-major order, closer than
+ * range_m + 2 r + 1e-9: only the beams within asin(r / |v|) + 1e-7 of j's bearing are tested,
+ * with ray_circle_pairs' arithmetic (entry root c / (root - b), hit when b < 0, disc >= 0,
+ * t >= -eps, reading max(t, 0)), each beam's best lowered in that order (np.minimum.at). */
+static PyObject *ray_bodies_min(PyObject *self, PyObject *args)
+{
+    Py_buffer pb, ob, db, bb;
+    Py_ssize_t n, k;
+    double range_m, r, eps;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*nnddd", &pb, &ob, &db, &bb, &n, &k, &range_m, &r, &eps))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&pb, 3 * n, 8, "p") || check_len(&ob, 2 * n * k, 8, "origins") ||
+        check_len(&db, 2 * n * k, 8, "d") || check_len(&bb, n * k, 8, "best"))
+        goto done;
+    if (k < 1) {
+        PyErr_SetString(PyExc_ValueError, "beams must be >= 1");
+        goto done;
+    }
+    const double *p = (const double *)pb.buf, *o = (const double *)ob.buf, *d = (const double *)db.buf;
+    double *best = (double *)bb.buf;
+    const double two_pi = 2.0 * 3.141592653589793, step = two_pi / (double)k;
+    const double reach = range_m + 2.0 * r + 1e-9, reach2 = reach * reach, r2 = r * r;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        for (Py_ssize_t j = 0; j < n; j++) {
+            if (j == i)
+                continue;
+            double vx = p[3 * j] - p[3 * i], vy = p[3 * j + 1] - p[3 * i + 1];
+            if (!(vx * vx + vy * vy < reach2))
+                continue;
+            double half = asin(np_min(1.0, r / np_max(hypot(vx, vy), 1e-12))) + 1e-7;
+            double rel = fmod(atan2(vy, vx) - p[3 * i + 2], two_pi);     /* np.mod(., 2 pi) */
+            if (rel != 0.0) {
+                if (rel < 0.0) rel += two_pi;
+            } else {
+                rel = 0.0;
+            }
+            long long lo = (long long)ceil((rel - half) / step);
+            long long count = (long long)floor((rel + half) / step) - lo + 1;
+            if (count > k) count = k;
+            for (long long q = 0; q < count; q++) {
+                long long beam = (lo + q) % k;
+                if (beam < 0) beam += k;
+                Py_ssize_t ray = i * k + (Py_ssize_t)beam;
+                double fx = o[2 * ray] - p[3 * j], fy = o[2 * ray + 1] - p[3 * j + 1];
+                double b = fx * d[2 * ray] + fy * d[2 * ray + 1];
+                double c = fx * fx + fy * fy - r2;
+                double disc = b * b - c;
+                double root = sqrt(np_max(disc, 0.0));
+                double t = c / (b < 0.0 ? root - b : 1.0);
+                if (b < 0.0 && disc >= 0.0 && t >= -eps)
+                    best[ray] = np_min(best[ray], np_max(t, 0.0));
+            }
+        }
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&pb); PyBuffer_Release(&ob); PyBuffer_Release(&db); PyBuffer_Release(&bb);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
     {"encode_rab_frames", encode_rab_frames, METH_VARARGS, "Every robot's RAB_READING bundle frames."},
     {"encode_status_frames", encode_status_frames, METH_VARARGS, "Every robot's motor-controller frames."},
     {"ray_segments_min", ray_segments_min, METH_VARARGS, "Rays against segments: the nearest hits."},
+    {"ray_bodies_min", ray_bodies_min, METH_VARARGS, "Proximity beams against the other robots' bodies."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -14,7 +14,8 @@ from typing import Sequence
 import numpy as np
 
 from hostsim.kinematics import wrap_angle
-from hostsim.rays import ray_circle_pairs
+from hostsim._kernels import ray_bodies_min
+from hostsim.rays import RAY_EPS_M
 from hostsim.world import World
 
 TWO_PI = 2.0 * math.pi
@@ -189,29 +190,14 @@ class ProximityRing:
         |alpha - phi| <= asin(r / |v|). For each pair within reach only the beams in that window
         (widened by 1e-7 rad against rounding) are worked out, with the same arithmetic
         (``hostsim.rays.ray_circle_pairs``) as any ray against any circle; every other beam provably
-        misses, so the readings are exactly those of testing every pair."""
+        misses, so the readings are exactly those of testing every pair. In C
+        (hostsim/_kernels.c ``ray_bodies_min``), bit for bit the numpy formulation it replaced."""
         n, k = len(p), self.beams
         best = np.full(n * k, np.inf)
-        if n < 2:
-            return best
-        dx = p[None, :, 0] - p[:, None, 0]                  # [i, j]: from robot i to robot j
-        dy = p[None, :, 1] - p[:, None, 1]
-        reach = self.range_m + 2.0 * r + 1e-9
-        near = dx * dx + dy * dy < reach * reach
-        np.fill_diagonal(near, False)
-        i, j = np.nonzero(near)
-        if len(i) == 0:
-            return best
-        vx, vy = dx[i, j], dy[i, j]
-        half = np.arcsin(np.minimum(1.0, r / np.maximum(np.hypot(vx, vy), 1e-12))) + 1e-7
-        rel = np.mod(np.arctan2(vy, vx) - p[i, 2], TWO_PI)  # bearing of j from i's beam 0
-        step = TWO_PI / k
-        lo = np.ceil((rel - half) / step).astype(np.int64)
-        count = np.minimum(np.floor((rel + half) / step).astype(np.int64) - lo + 1, k)
-        count = np.maximum(count, 0)
-        pair = np.repeat(np.arange(len(i)), count)
-        beam = (lo[pair] + np.arange(len(pair)) - np.repeat(np.cumsum(count) - count, count)) % k
-        return ray_circle_pairs(origins, d, p[:, :2], np.full(n, float(r)), i[pair] * k + beam, j[pair], best)
+        if n >= 2:
+            ray_bodies_min(np.ascontiguousarray(p), np.ascontiguousarray(origins), np.ascontiguousarray(d), best,
+                           n, k, self.range_m, float(r), RAY_EPS_M)
+        return best
 
     def _noisy(self, dist: np.ndarray, rngs) -> np.ndarray:
         """dist (N, beams) with noise on hits: rngs[i] draws one value per hit beam of robot i."""
