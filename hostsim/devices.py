@@ -160,7 +160,8 @@ class MotorBoard:
         return data, _STATUS_DTYPES[bool(heartbeat)].itemsize
 
     def set_input_vel(self, i: int, node: int, input_vel_rev_s: float, t_s: float) -> None:
-        """``apply`` of a Set_Input_Vel frame (its velocity field), without the message object."""
+        """A Set_Input_Vel frame's velocity field (``apply``'s, and the simulator's fast path's):
+        a dead controller hears nothing and idles; outside velocity control or not finite, refused."""
         w = node - m.ODRIVE_NODE_LEFT
         if self.dead[i, w]:
             self.motors.set_axis_state(i, w, m.AXIS_STATE_IDLE, t_s)     # unpowered: it hears nothing
@@ -170,17 +171,15 @@ class MotorBoard:
             self.motors.set_velocity(i, w, input_vel_rev_s * TWO_PI, t_s)
 
     def apply(self, i: int, node: int, msg: m.Message, t_s: float) -> None:
+        if isinstance(msg, m.SetInputVel):
+            self.set_input_vel(i, node, msg.input_vel_rev_s, t_s)
+            return
         w = node - m.ODRIVE_NODE_LEFT
         mot = self.motors
         if self.dead[i, w]:
             mot.set_axis_state(i, w, m.AXIS_STATE_IDLE, t_s)     # unpowered: it hears nothing
             return
-        if isinstance(msg, m.SetInputVel):
-            if self.control_mode[i, w] != m.CONTROL_MODE_VELOCITY or not math.isfinite(msg.input_vel_rev_s):
-                self.rejected += 1
-                return
-            mot.set_velocity(i, w, msg.input_vel_rev_s * TWO_PI, t_s)
-        elif isinstance(msg, m.SetAxisState):
+        if isinstance(msg, m.SetAxisState):
             if msg.axis_state not in (m.AXIS_STATE_IDLE, m.AXIS_STATE_CLOSED_LOOP) or \
                     not mot.set_axis_state(i, w, msg.axis_state, t_s):
                 self.rejected += 1

@@ -283,36 +283,48 @@ class Simulator:
                 else:
                     motor.send(self.t_s, (node, msg))
             elif isinstance(msg, m.RadioTx):
-                try:
-                    payload = self._tx_reassembly.feed(i, msg.frag, msg.payload)
-                except m.MalformedFrame:             # a fragment index past its count
-                    self.counters.malformed += 1
-                    continue
-                if payload is None:
-                    continue
-                if len(payload) > m.MAX_RADIO_PAYLOAD:   # 8 fragments of 7 bytes: more than a
-                    self.counters.malformed += 1         # radio packet holds (the firmware never
-                    continue                             # sends it; the channel could not carry it)
-                self.counters.radio_broadcasts += 1      # the radio module sends whole packets
-                self._outbox.append((i, payload))
+                self._radio_fragment(i, msg.frag, msg.payload)
             elif isinstance(msg, m.Telemetry):
                 if msg.index < self.telemetry.shape[1]:
                     self.telemetry[i, msg.index] = msg.value
             elif isinstance(msg, m.TickDone):
-                if msg.overruns < self.robot_overruns[i]:     # a fresh process counts from 0 again
-                    self.overruns_banked[i] += self.robot_overruns[i]
-                self.robot_overruns[i] = msg.overruns     # the firmware's own count so far
-                self.last_done_tick[i] = msg.tick
+                self._tick_done(i, msg.tick, msg.overruns)
             else:
                 self.counters.malformed += 1   # decodable, but not a frame a robot sends
         if motor is None:
             if wheels:
-                stats = self.link_stats["motor"]
-                stats.sent += wheels
-                stats.record_latency(0.0, wheels)
+                self._wheels_delivered(wheels)
         else:
             self._apply_motor_frames(i)
         return True
+
+    # apply's effects of each frame, shared by its general path and its fast path
+    def _radio_fragment(self, i: int, frag: int, part: bytes) -> None:
+        """A RADIO_TX fragment handed to robot i's radio module; a whole packet goes in the outbox."""
+        try:
+            packet = self._tx_reassembly.feed(i, frag, part)
+        except m.MalformedFrame:             # a fragment index past its count
+            self.counters.malformed += 1
+            return
+        if packet is None:
+            return
+        if len(packet) > m.MAX_RADIO_PAYLOAD:    # 8 fragments of 7 bytes: more than a
+            self.counters.malformed += 1         # radio packet holds (the firmware never
+            return                               # sends it; the channel could not carry it)
+        self.counters.radio_broadcasts += 1      # the radio module sends whole packets
+        self._outbox.append((i, packet))
+
+    def _tick_done(self, i: int, tick: int, overruns: int) -> None:
+        if overruns < self.robot_overruns[i]:     # a fresh process counts from 0 again
+            self.overruns_banked[i] += self.robot_overruns[i]
+        self.robot_overruns[i] = overruns         # the firmware's own count so far
+        self.last_done_tick[i] = tick
+
+    def _wheels_delivered(self, wheels: int) -> None:
+        """Count ``wheels`` motor frames delivered at once by a clean motor link, as its Link would."""
+        stats = self.link_stats["motor"]
+        stats.sent += wheels
+        stats.record_latency(0.0, wheels)
 
     def _apply_plain(self, i: int, payload: bytes, expect_tick: int | None) -> bool | None:
         """``apply``'s fast path for the bundle every robot sends every tick: its two wheels'
@@ -347,32 +359,15 @@ class Simulator:
                 board.set_input_vel(i, can_id >> 5, _VEL_UNPACK(data)[0], t_s)
                 wheels += 1
             elif kind is _RADIO:
-                try:
-                    packet = self._tx_reassembly.feed(i, data[0], data[1:])
-                except m.MalformedFrame:             # a fragment index past its count
-                    self.counters.malformed += 1
-                    continue
-                if packet is None:
-                    continue
-                if len(packet) > m.MAX_RADIO_PAYLOAD:
-                    self.counters.malformed += 1
-                    continue
-                self.counters.radio_broadcasts += 1
-                self._outbox.append((i, packet))
+                self._radio_fragment(i, data[0], data[1:])
             elif kind is _TELEMETRY:
                 index, _count, _reserved, value = _TELEMETRY_UNPACK(data)
                 if index < self.telemetry.shape[1]:
                     self.telemetry[i, index] = value
             else:
-                tick, overruns = done[0], done[1]
-                if overruns < self.robot_overruns[i]:     # a fresh process counts from 0 again
-                    self.overruns_banked[i] += self.robot_overruns[i]
-                self.robot_overruns[i] = overruns
-                self.last_done_tick[i] = tick
+                self._tick_done(i, done[0], done[1])
         if wheels:
-            stats = self.link_stats["motor"]
-            stats.sent += wheels
-            stats.record_latency(0.0, wheels)
+            self._wheels_delivered(wheels)
         return True
 
     def flush_radio(self) -> None:

@@ -144,7 +144,6 @@ class SwarmRun:
         d[:, np.arange(self.sc.run.robots), np.arange(self.sc.run.robots)] = np.inf
         return d.min(axis=(1, 2))
 
-
     def obstacle_gap(self) -> np.ndarray:
         """(T,) the smallest distance from a robot's rim to an obstacle (circles, polygon edges;
         moving ones where they were) at each sample; inf without obstacles. Not the arena walls."""
