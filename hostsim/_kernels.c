@@ -1,4 +1,4 @@
-/* hostsim._kernels: the physics' per-substep recurrences in C (see hostsim/kernels.py).
+/* hostsim._kernels: the host's hot loops in C (physics substeps, ray casts, frame encoders).
  *
  * numpy can only run these as a Python loop of operations on tiny arrays, which dominated a
  * small swarm's host time. Each function does, element by element, exactly the floating-point
@@ -26,6 +26,17 @@
  * tie (+0.0 against -0.0) gives the second argument. */
 static inline double np_max(double a, double b) { return (a > b || a != a) ? a : b; }
 static inline double np_min(double a, double b) { return (a < b || a != a) ? a : b; }
+
+static const double PI = 3.141592653589793, TWO_PI = 2.0 * 3.141592653589793;   /* math.pi, 2 math.pi */
+
+/* np.mod(a, 2 pi): fmod, then + 2 pi for a negative remainder, +0.0 for a zero one (NaN stays). */
+static inline double mod_two_pi(double a)
+{
+    double m = fmod(a, TWO_PI);
+    if (m != 0.0)
+        return m < 0.0 ? m + TWO_PI : m;
+    return 0.0;
+}
 
 static int check_len(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const char *name)
 {
@@ -102,7 +113,6 @@ static PyObject *diff_drive_substeps(PyObject *self, PyObject *args)
         check_len(&dxb, n_steps * n, 8, "dx") || check_len(&dyb, n_steps * n, 8, "dy") ||
         check_len(&thb, n_steps * n, 8, "theta"))
         goto done;
-    const double pi = 3.141592653589793, two_pi = 2.0 * 3.141592653589793;
     const double *th0 = (const double *)theta0.buf, *w = (const double *)vel.buf;
     double *dx = (double *)dxb.buf, *dy = (double *)dyb.buf, *tho = (double *)thb.buf;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -111,24 +121,17 @@ static PyObject *diff_drive_substeps(PyObject *self, PyObject *args)
             double left = w[(k * n + i) * 2] * r, right = w[(k * n + i) * 2 + 1] * r;
             double v = 0.5 * (left + right);
             double dtheta = ((right - left) / axle) * dt;
-            double x = dtheta / two_pi, sinc;
+            double x = dtheta / TWO_PI, sinc;
             if (x == 0.0) {
                 sinc = 1.0;                       /* np.sinc is exactly 1 at 0 */
             } else {
-                double y = pi * x;
+                double y = PI * x;
                 sinc = sin(y) / y;
             }
             double chord = v * dt * sinc;
             double mid = 0.5 * dtheta + th;
-            double a = th + dtheta + pi;
-            double m = fmod(a, two_pi);           /* np.mod(a, 2 pi) */
-            if (m != 0.0) {
-                if (m < 0.0) m += two_pi;
-            } else {
-                m = 0.0;                          /* copysign(0, 2 pi) */
-            }
-            double wr = m - pi;
-            if (wr <= -pi) wr += two_pi;
+            double wr = mod_two_pi(th + dtheta + PI) - PI;
+            if (wr <= -PI) wr += TWO_PI;
             th = wr;
             tho[k * n + i] = wr;
             dx[k * n + i] = chord * cos(mid);
@@ -351,7 +354,7 @@ static PyObject *ray_bodies_min(PyObject *self, PyObject *args)
     }
     const double *p = (const double *)pb.buf, *o = (const double *)ob.buf, *d = (const double *)db.buf;
     double *best = (double *)bb.buf;
-    const double two_pi = 2.0 * 3.141592653589793, step = two_pi / (double)k;
+    const double step = TWO_PI / (double)k;
     const double reach = range_m + 2.0 * r + 1e-9, reach2 = reach * reach, r2 = r * r;
     for (Py_ssize_t i = 0; i < n; i++) {
         for (Py_ssize_t j = 0; j < n; j++) {
@@ -361,12 +364,7 @@ static PyObject *ray_bodies_min(PyObject *self, PyObject *args)
             if (!(vx * vx + vy * vy < reach2))
                 continue;
             double half = asin(np_min(1.0, r / np_max(hypot(vx, vy), 1e-12))) + 1e-7;
-            double rel = fmod(atan2(vy, vx) - p[3 * i + 2], two_pi);     /* np.mod(., 2 pi) */
-            if (rel != 0.0) {
-                if (rel < 0.0) rel += two_pi;
-            } else {
-                rel = 0.0;
-            }
+            double rel = mod_two_pi(atan2(vy, vx) - p[3 * i + 2]);     /* j's bearing from beam 0 */
             long long lo = (long long)ceil((rel - half) / step);
             long long count = (long long)floor((rel + half) / step) - lo + 1;
             if (count > k) count = k;
