@@ -93,20 +93,12 @@ def encode_proximity_all(ranges_m: np.ndarray) -> tuple[bytes, int]:
     return rec.tobytes(), nf * PROX_DTYPE.itemsize
 
 
-def _status_dtype(heartbeat: bool) -> np.dtype:
-    """One robot's motor-controller frames, laid out as the bundle carries them: per wheel the
-    encoder count, the encoder estimates and (when due) the heartbeat."""
-    fields = []
-    for w in range(len(m.WHEEL_NODES)):
-        fields += [(f"c_id{w}", "<u2"), (f"c_dlc{w}", "u1"), (f"count{w}", "<i4"), (f"in_cpr{w}", "<i4"),
-                   (f"e_id{w}", "<u2"), (f"e_dlc{w}", "u1"), (f"pos{w}", "<f4"), (f"vel{w}", "<f4")]
-        if heartbeat:
-            fields += [(f"h_id{w}", "<u2"), (f"h_dlc{w}", "u1"), (f"error{w}", "<u4"), (f"state{w}", "u1"),
-                       (f"result{w}", "u1"), (f"done{w}", "u1")]
-    return np.dtype(fields)
-
-
-_STATUS_DTYPES = {hb: _status_dtype(hb) for hb in (False, True)}
+# encode_status_frames (hostsim/_kernels.c): one robot's motor-controller frames, as the bundle
+# carries them, per wheel ENCODER_COUNT, ENCODER_ESTIMATES and (when due) HEARTBEAT, each with its
+# 3-byte header; the part's length in bytes with and without the heartbeat, and the frames' ids.
+_STATUS_SIZE = {hb: len(m.WHEEL_NODES) * sum(3 + cls.FMT.size for cls in
+                                              (m.EncoderCount, m.EncoderEstimates) + ((m.Heartbeat,) if hb else ()))
+                for hb in (False, True)}
 _STATUS_IDS = tuple(m.odrive_id(node, cls.CMD) for node in m.WHEEL_NODES
                     for cls in (m.EncoderCount, m.EncoderEstimates, m.Heartbeat))
 
@@ -146,8 +138,8 @@ class MotorBoard:
 
     def status_all(self, heartbeat: bool, counts: np.ndarray | None = None) -> tuple[bytes, int] | None:
         """``status_bundles`` for every robot as one byte string and the length of each robot's
-        part, byte for byte the same (written in C, hostsim/_kernels.c, in the layout of
-        ``_status_dtype``; a test compares them); None when a controller is dead (it sends
+        part, byte for byte the same (written in C, hostsim/_kernels.c ``encode_status_frames``;
+        a test compares them); None when a controller is dead (it sends
         nothing, so the parts differ in length: use ``status_bundles``)."""
         if self.dead.any():
             return None
@@ -157,7 +149,7 @@ class MotorBoard:
                                     np.ascontiguousarray(mot.axis_error, dtype=np.int64),
                                     np.ascontiguousarray(mot.axis_state, dtype=np.int64), len(counts), int(self.cpr),
                                     bool(heartbeat), _STATUS_IDS)
-        return data, _STATUS_DTYPES[bool(heartbeat)].itemsize
+        return data, _STATUS_SIZE[bool(heartbeat)]
 
     def set_input_vel(self, i: int, node: int, input_vel_rev_s: float, t_s: float) -> None:
         """A Set_Input_Vel frame's velocity field (``apply``'s, and the simulator's fast path's):
