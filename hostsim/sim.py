@@ -41,6 +41,7 @@ _PLAIN = {m.odrive_id(node, m.SetInputVel.CMD): _VEL for node in m.WHEEL_NODES}
 _PLAIN.update({m.RadioTx.CAN_ID: _RADIO, m.Telemetry.CAN_ID: _TELEMETRY, m.TickDone.CAN_ID: _DONE})
 _PLAIN_LEN = {_VEL: m.SetInputVel.FMT.size, _RADIO: -1, _TELEMETRY: m.Telemetry.FMT.size, _DONE: m.TickDone.FMT.size}
 _VEL_UNPACK, _TELEMETRY_UNPACK, _DONE_UNPACK = m.SetInputVel.FMT.unpack, m.Telemetry.FMT.unpack, m.TickDone.FMT.unpack
+_NO_GOAL_FRAME = pack([m.encode(m.GoalReading(0, 0, 0, 0))])   # a beacon receiver that sees no goal
 
 
 def robot_rngs(seed: int, n: int, stream: int) -> list[np.random.Generator]:
@@ -173,6 +174,7 @@ class Simulator:
             data, size = flat
             status = [data[i * size:(i + 1) * size] for i in range(n)]
         pose, goals = self.pose_noise is not None, bool(self.goals)
+        goal_frames = self._goal_frames_all() if goals else None
         clean = self._sensor_clean
         bundles = []
         for i in range(n):
@@ -185,7 +187,7 @@ class Simulator:
             if pose:
                 items.append(self._pose_frames(i))
             if goals:
-                items.append(self._goal_frames(i))
+                items.append(goal_frames[i])
             if not clean:
                 link = self.sensor_links[i]
                 for item in items:
@@ -208,18 +210,29 @@ class Simulator:
         t = self.t_s if t_s is None else t_s
         return np.array([np.add(g["position"], np.multiply(g.get("velocity", (0.0, 0.0)), t)) for g in self.goals])
 
-    def _goal_frames(self, i: int) -> bytes:
-        """Robot i's beacon receiver: every goal within goal_range_m, as range and bearing."""
-        x, y, th = self.poses[i]
-        d = self.goal_positions() - (x, y)
-        r = np.hypot(d[:, 0], d[:, 1])
-        seen = np.flatnonzero(r <= self.goal_range_m)
-        if not len(seen):
-            return pack([m.encode(m.GoalReading(0, 0, 0, 0))])
-        b = np.arctan2(d[seen, 1], d[seen, 0]) - th
+    def _goal_frames_all(self) -> list[bytes]:
+        """Each robot's beacon receiver: every goal within goal_range_m, as range and bearing
+        (GOAL_READING frames; one with count 0 when none is in range). The geometry of all
+        robots at once, element by element the arithmetic of one robot's (a test compares)."""
+        gp = self.goal_positions()
+        poses = self.poses
+        dx = gp[:, 0] - poses[:, 0:1]                  # (n, G): goal minus robot
+        dy = gp[:, 1] - poses[:, 1:2]
+        r = np.hypot(dx, dy)
+        b = np.arctan2(dy, dx) - poses[:, 2:3]
         b = np.arctan2(np.sin(b), np.cos(b))
-        return pack([m.encode(m.GoalReading.from_si(float(r[g]), float(b[k]), k, len(seen), int(g)))
-                     for k, g in enumerate(seen)])
+        seen = r <= self.goal_range_m
+        none = _NO_GOAL_FRAME
+        out = []
+        for i, row in enumerate(seen.tolist()):
+            idx = [g for g, s in enumerate(row) if s]
+            if not idx:
+                out.append(none)
+                continue
+            ri, bi, k_seen = r[i].tolist(), b[i].tolist(), len(idx)
+            out.append(pack([m.encode(m.GoalReading.from_si(ri[g], bi[g], k, k_seen, g))
+                             for k, g in enumerate(idx)]))
+        return out
 
     def _pose_frames(self, i: int) -> bytes:
         """Robot i's localisation reading: the true pose plus Gaussian noise."""

@@ -137,6 +137,40 @@ def test_goal_beacons_and_anonymous_readings():
     assert len(firmware_view(sim.sense(1)[0]).goal.goals) == 2
 
 
+def _goal_frames_one_by_one(sim, i):
+    """The beacon receiver of one robot, as the simulator computed it robot by robot before
+    ``_goal_frames_all`` did them all at once (the reference the batch must equal byte for byte)."""
+    x, y, th = sim.poses[i]
+    d = sim.goal_positions() - (x, y)
+    r = np.hypot(d[:, 0], d[:, 1])
+    seen = np.flatnonzero(r <= sim.goal_range_m)
+    if not len(seen):
+        return pack([m.encode(m.GoalReading(0, 0, 0, 0))])
+    b = np.arctan2(d[seen, 1], d[seen, 0]) - th
+    b = np.arctan2(np.sin(b), np.cos(b))
+    return pack([m.encode(m.GoalReading.from_si(float(r[g]), float(b[k]), k, len(seen), int(g)))
+                 for k, g in enumerate(seen)])
+
+
+def test_goal_frames_of_all_robots_at_once_equal_one_by_one():
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        n, g = int(rng.integers(1, 12)), int(rng.integers(1, 5))
+        poses = np.column_stack([rng.uniform(-6, 6, (n, 2)), rng.uniform(-10, 10, n)])
+        goals = [{"position": list(rng.uniform(-6, 6, 2))} for _ in range(g)]
+        if trial % 3 == 0:                     # edge cases: a robot on a goal, one exactly at the range
+            goals[0]["position"] = [float(poses[0, 0]), float(poses[0, 1])]
+            if n > 1:
+                goals[-1]["position"] = [float(poses[1, 0]) + 5.0, float(poses[1, 1])]
+        if trial % 5 == 0:
+            goals[-1]["velocity"] = list(rng.uniform(-1, 1, 2))
+        sim = Simulator(n, RobotSpec(), World(), RangeBearingSensor(5.0), ProximityRing(8, 0.5), 5.0,
+                        poses, 0.01, seed=1, goals=goals, goal_range_m=5.0)
+        sim.poses[:] = poses                  # as drawn (the constructor separates touching robots)
+        sim.t_s = float(rng.uniform(0, 20))
+        assert sim._goal_frames_all() == [_goal_frames_one_by_one(sim, i) for i in range(n)]
+
+
 def _state(sim):
     return (sim.motors.setpoint_rad_s.tolist(), sim.motors.last_cmd_s.tolist(), sim.motors.axis_state.tolist(),
             np.nan_to_num(sim.telemetry, nan=-1.0).tolist(), sim.robot_overruns.tolist(), sim.overruns_banked.tolist(),
