@@ -9,6 +9,7 @@ seed and the robot id, so a lockstep run is bit-identical for the same seed.
 from __future__ import annotations
 
 import math
+import struct
 from operator import itemgetter
 
 from dataclasses import dataclass
@@ -42,6 +43,8 @@ _PLAIN.update({m.RadioTx.CAN_ID: _RADIO, m.Telemetry.CAN_ID: _TELEMETRY, m.TickD
 _PLAIN_LEN = {_VEL: m.SetInputVel.FMT.size, _RADIO: -1, _TELEMETRY: m.Telemetry.FMT.size, _DONE: m.TickDone.FMT.size}
 _VEL_UNPACK, _TELEMETRY_UNPACK, _DONE_UNPACK = m.SetInputVel.FMT.unpack, m.Telemetry.FMT.unpack, m.TickDone.FMT.unpack
 _NO_GOAL_FRAME = pack([m.encode(m.GoalReading(0, 0, 0, 0))])   # a beacon receiver that sees no goal
+_GOAL_HDR = struct.pack("<HB", m.GoalReading.CAN_ID, m.GoalReading.FMT.size)  # bus.frames' frame header
+_GOAL_PACK = m.GoalReading.FMT.pack
 
 
 def robot_rngs(seed: int, n: int, stream: int) -> list[np.random.Generator]:
@@ -222,16 +225,18 @@ class Simulator:
         b = np.arctan2(dy, dx) - poses[:, 2:3]
         b = np.arctan2(np.sin(b), np.cos(b))
         seen = r <= self.goal_range_m
-        none = _NO_GOAL_FRAME
+        # GoalReading.from_si's quantisation (round half to even, then clipped), for all at once
+        r_mm = np.clip(np.rint(r * m.RANGE_SCALE), 0, 0xFFFF).astype(np.int64).tolist()
+        b_q = np.clip(np.rint(b * m.BEARING_SCALE), -32767, 32767).astype(np.int64).tolist()
+        none, hdr, fmt = _NO_GOAL_FRAME, _GOAL_HDR, _GOAL_PACK
         out = []
         for i, row in enumerate(seen.tolist()):
             idx = [g for g, s in enumerate(row) if s]
             if not idx:
                 out.append(none)
                 continue
-            ri, bi, k_seen = r[i].tolist(), b[i].tolist(), len(idx)
-            out.append(pack([m.encode(m.GoalReading.from_si(ri[g], bi[g], k, k_seen, g))
-                             for k, g in enumerate(idx)]))
+            ri, bi, k_seen = r_mm[i], b_q[i], len(idx)
+            out.append(b"".join([hdr + fmt(ri[g], bi[g], k, k_seen, g) for k, g in enumerate(idx)]))
         return out
 
     def _pose_frames(self, i: int) -> bytes:
