@@ -390,6 +390,148 @@ done:
     return result;
 }
 
+static unsigned int get_u16(const unsigned char *p) { return p[0] | (p[1] << 8); }
+static unsigned long get_u32(const unsigned char *p)
+{
+    return (unsigned long)p[0] | ((unsigned long)p[1] << 8) | ((unsigned long)p[2] << 16) | ((unsigned long)p[3] << 24);
+}
+static double get_f32(const unsigned char *p)
+{
+    uint32_t bits = (uint32_t)get_u32(p);
+    float f;
+    memcpy(&f, &bits, 4);
+    return (double)f;                    /* struct's "<f": float32 widened exactly */
+}
+
+#define PLAIN_MAX_FRAMES 64
+
+/* apply_plain(payload, i, expect_tick, t_s, setpoint, last_cmd, mode, dead, vmax, telemetry, k, n,
+ *             (vel_left_id, vel_right_id, radio_id, telemetry_id, done_id, velocity_mode))
+ * hostsim.sim.Simulator._apply_plain's effects on robot i's tx bundle, in C: the frames are
+ * walked as bus.frames.unpack walks them; the bundle is "plain" when every frame is a wheel's
+ * Set_Input_Vel (8 bytes), a RADIO_TX fragment (1-8 bytes), a TELEMETRY (8 bytes) or the one
+ * TICK_DONE (8 bytes), and neither of robot i's motor controllers is dead. Returns
+ *   None      not plain (nothing done: the general path decides),
+ *   False     plain but its TICK_DONE is for another tick than expect_tick (>= 0; -1: any),
+ *   (wheels, rejected, tick, overruns, radio)  after writing, frame by frame, each Set_Input_Vel
+ *             as MotorBoard.set_input_vel and WheelMotors.set_velocity do (refused outside
+ *             velocity control or not finite; rev/s * 2 pi clipped as min(max(v, -vmax), vmax);
+ *             the time of the command) and each TELEMETRY value whose index is < k;
+ *             radio is the RADIO_TX fragments as [(frag, part), ...] in order, or None.
+ * setpoint, last_cmd float64 (n, 2); mode int64 (n, 2); dead bool (n, 2); telemetry float64 (n, k). */
+static PyObject *apply_plain(PyObject *self, PyObject *args)
+{
+    Py_buffer pay, sp, lc, mode, dead, tel;
+    Py_ssize_t i, k, n;
+    long long expect;
+    double t_s, vmax;
+    long vel_l, vel_r, radio_id, tel_id, done_id, vel_mode;
+    PyObject *result = NULL, *radio = NULL;
+    if (!PyArg_ParseTuple(args, "y*nLdw*w*y*y*dw*nn(llllll)", &pay, &i, &expect, &t_s, &sp, &lc, &mode, &dead,
+                          &vmax, &tel, &k, &n, &vel_l, &vel_r, &radio_id, &tel_id, &done_id, &vel_mode))
+        return NULL;
+    if (check_len(&sp, n * 2, 8, "setpoint") || check_len(&lc, n * 2, 8, "last_cmd") ||
+        check_len(&mode, n * 2, 8, "mode") || check_len(&dead, n * 2, 1, "dead") ||
+        check_len(&tel, n * k, 8, "telemetry"))
+        goto done;
+    if (i < 0 || i >= n) {
+        PyErr_Format(PyExc_ValueError, "robot %zd of %zd", i, n);
+        goto done;
+    }
+    {
+        const unsigned char *p = (const unsigned char *)pay.buf;
+        const Py_ssize_t end = pay.len;
+        const unsigned char *dead_i = (const unsigned char *)dead.buf + 2 * i;
+        Py_ssize_t at[PLAIN_MAX_FRAMES], pos = 0, nf = 0, done_at = -1;
+        long kind[PLAIN_MAX_FRAMES];
+        int dlc[PLAIN_MAX_FRAMES], n_radio = 0;
+        /* pass 1: the walk (bus.frames.unpack's), the kinds and lengths; no effect yet */
+        while (pos < end) {
+            unsigned int id, len;
+            if (end - pos < 3 || nf == PLAIN_MAX_FRAMES)
+                goto not_plain;
+            id = get_u16(p + pos);
+            len = p[pos + 2];
+            if (len > 8 || id > 0x7FF || pos + 3 + (Py_ssize_t)len > end)
+                goto not_plain;                  /* malformed: the general path counts it */
+            if (id == (unsigned long)vel_l || id == (unsigned long)vel_r || id == (unsigned long)tel_id) {
+                if (len != 8)
+                    goto not_plain;
+            } else if (id == (unsigned long)radio_id) {
+                if (len < 1)
+                    goto not_plain;
+                n_radio++;
+            } else if (id == (unsigned long)done_id) {
+                if (len != 8 || done_at >= 0)
+                    goto not_plain;
+                done_at = nf;
+            } else
+                goto not_plain;
+            at[nf] = pos + 3;
+            kind[nf] = id;
+            dlc[nf] = (int)len;
+            nf++;
+            pos += 3 + len;
+        }
+        if (done_at < 0 || dead_i[0] || dead_i[1])
+            goto not_plain;
+        {
+            const unsigned long tick = get_u32(p + at[done_at]);
+            const unsigned int overruns = get_u16(p + at[done_at] + 4);
+            double *spv = (double *)sp.buf, *lcv = (double *)lc.buf, *telv = (double *)tel.buf;
+            const int64_t *modev = (const int64_t *)mode.buf;
+            Py_ssize_t f, wheels = 0, rejected = 0;
+            if (expect >= 0 && (unsigned long long)tick != ((unsigned long long)expect & 0xFFFFFFFFULL)) {
+                Py_INCREF(Py_False);
+                result = Py_False;
+                goto done;
+            }
+            if (n_radio && !(radio = PyList_New(0)))
+                goto done;
+            /* pass 2: the effects, frame by frame */
+            for (f = 0; f < nf; f++) {
+                const unsigned char *d = p + at[f];
+                if (kind[f] == vel_l || kind[f] == vel_r) {
+                    const Py_ssize_t w = 2 * i + (kind[f] == vel_l ? 0 : 1);
+                    const double rev_s = get_f32(d);
+                    wheels++;
+                    if (modev[w] != vel_mode || !isfinite(rev_s))
+                        rejected++;
+                    else {
+                        double v = rev_s * TWO_PI;
+                        if (-vmax > v)           /* Python's max(v, -vmax), then min(., vmax) */
+                            v = -vmax;
+                        if (vmax < v)
+                            v = vmax;
+                        spv[w] = v;
+                        lcv[w] = t_s;
+                    }
+                } else if (kind[f] == radio_id) {
+                    PyObject *item = Py_BuildValue("(iy#)", (int)d[0], (const char *)d + 1, (Py_ssize_t)(dlc[f] - 1));
+                    if (!item || PyList_Append(radio, item) < 0) {
+                        Py_XDECREF(item);
+                        goto done;
+                    }
+                    Py_DECREF(item);
+                } else if (kind[f] == tel_id) {
+                    if ((Py_ssize_t)d[0] < k)
+                        telv[i * k + d[0]] = get_f32(d + 4);
+                }
+            }
+            result = Py_BuildValue("(nnkIO)", wheels, rejected, tick, overruns, radio ? radio : Py_None);
+            goto done;
+        }
+    }
+not_plain:
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    Py_XDECREF(radio);
+    PyBuffer_Release(&pay); PyBuffer_Release(&sp); PyBuffer_Release(&lc); PyBuffer_Release(&mode);
+    PyBuffer_Release(&dead); PyBuffer_Release(&tel);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
@@ -397,6 +539,7 @@ static PyMethodDef methods[] = {
     {"encode_status_frames", encode_status_frames, METH_VARARGS, "Every robot's motor-controller frames."},
     {"ray_segments_min", ray_segments_min, METH_VARARGS, "Rays against segments: the nearest hits."},
     {"ray_bodies_min", ray_bodies_min, METH_VARARGS, "Proximity beams against the other robots' bodies."},
+    {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -17,9 +17,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from bus import messages as m
-from bus.frames import pack, unpack
+from bus.frames import pack
 from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
+from ._kernels import apply_plain
 from .faults import FaultPlan
 from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_proximity_all, encode_rab,
                       encode_rab_all)
@@ -36,12 +37,11 @@ LINK_MOTOR, LINK_SENSOR = 1, 2      # link classes inside a robot, for their RNG
 
 _first = itemgetter(0)
 
-# Simulator._apply_plain: the frames of a robot's usual tx bundle, by id, and their lengths.
-_VEL, _RADIO, _TELEMETRY, _DONE = "vel", "radio", "telemetry", "done"
-_PLAIN = {m.odrive_id(node, m.SetInputVel.CMD): _VEL for node in m.WHEEL_NODES}
-_PLAIN.update({m.RadioTx.CAN_ID: _RADIO, m.Telemetry.CAN_ID: _TELEMETRY, m.TickDone.CAN_ID: _DONE})
-_PLAIN_LEN = {_VEL: m.SetInputVel.FMT.size, _RADIO: -1, _TELEMETRY: m.Telemetry.FMT.size, _DONE: m.TickDone.FMT.size}
-_VEL_UNPACK, _TELEMETRY_UNPACK, _DONE_UNPACK = m.SetInputVel.FMT.unpack, m.Telemetry.FMT.unpack, m.TickDone.FMT.unpack
+# Simulator._apply_plain (hostsim/_kernels.c apply_plain): the frame ids of a robot's usual tx
+# bundle and the controllers' velocity mode
+_PLAIN_IDS = (m.odrive_id(m.ODRIVE_NODE_LEFT, m.SetInputVel.CMD), m.odrive_id(m.ODRIVE_NODE_RIGHT, m.SetInputVel.CMD),
+              m.RadioTx.CAN_ID, m.Telemetry.CAN_ID, m.TickDone.CAN_ID, m.CONTROL_MODE_VELOCITY)
+assert m.SetInputVel.FMT.size == m.Telemetry.FMT.size == m.TickDone.FMT.size == 8
 _NO_GOAL_FRAME = pack([m.encode(m.GoalReading(0, 0, 0, 0))])   # a beacon receiver that sees no goal
 _GOAL_HDR = struct.pack("<HB", m.GoalReading.CAN_ID, m.GoalReading.FMT.size)  # bus.frames' frame header
 _GOAL_PACK = m.GoalReading.FMT.pack
@@ -347,43 +347,27 @@ class Simulator:
     def _apply_plain(self, i: int, payload: bytes, expect_tick: int | None) -> bool | None:
         """``apply``'s fast path for the bundle every robot sends every tick: its two wheels'
         velocity set-points, radio fragments, telemetry and one TICK_DONE, each of its catalogue
-        length, on a clean motor link. The same effects in the same order as the general path
-        below, without building a message object per frame; None (nothing done) for any other
-        bundle, which the general path then handles."""
-        try:
-            frames = unpack(payload)
-        except m.MalformedFrame:
+        length, on a clean motor link, both of its controllers alive. The same effects as the
+        general path below, written in C (hostsim/_kernels.c ``apply_plain``: set-points and
+        telemetry; the radio fragments and TICK_DONE come back for the shared rules); None
+        (nothing done) for any other bundle, which the general path then handles."""
+        board, mot = self.board, self.motors
+        out = apply_plain(payload, i, -1 if expect_tick is None else expect_tick, self.t_s,
+                          mot.setpoint_rad_s, mot.last_cmd_s, board.control_mode, board.dead,
+                          mot.spec.max_wheel_speed_rad_s, self.telemetry, self.telemetry.shape[1], self.n,
+                          _PLAIN_IDS)
+        if out is None:
             return None
-        done = None
-        for can_id, data in frames:
-            kind = _PLAIN.get(can_id)
-            if kind is None or len(data) != _PLAIN_LEN[kind]:
-                if kind is _RADIO and 1 <= len(data) <= 8:
-                    continue
-                return None
-            if kind is _DONE:
-                if done is not None:
-                    return None
-                done = _DONE_UNPACK(data)
-        if done is None:
-            return None
-        if expect_tick is not None and done[0] != expect_tick & 0xFFFFFFFF:
+        if out is False:
             self.counters.stale += 1
             return False
-        board, t_s, wheels = self.board, self.t_s, 0
-        for can_id, data in frames:
-            kind = _PLAIN[can_id]
-            if kind is _VEL:
-                board.set_input_vel(i, can_id >> 5, _VEL_UNPACK(data)[0], t_s)
-                wheels += 1
-            elif kind is _RADIO:
-                self._radio_fragment(i, data[0], data[1:])
-            elif kind is _TELEMETRY:
-                index, _count, _reserved, value = _TELEMETRY_UNPACK(data)
-                if index < self.telemetry.shape[1]:
-                    self.telemetry[i, index] = value
-            else:
-                self._tick_done(i, done[0], done[1])
+        wheels, rejected, tick, overruns, radio = out
+        if rejected:
+            board.rejected += rejected
+        if radio is not None:
+            for frag, part in radio:
+                self._radio_fragment(i, frag, part)
+        self._tick_done(i, tick, overruns)
         if wheels:
             self._wheels_delivered(wheels)
         return True

@@ -209,3 +209,59 @@ def test_the_usual_tx_bundle_fast_path_has_the_general_paths_effects():
     assert fast.counters.stale == 2 and fast.counters.malformed >= 3 and fast.board.rejected == 1
     assert fast.apply(0, b"\x01", expect_tick=0) == general.apply(0, b"\x01", expect_tick=0)   # truncated bundle
     assert _state(fast) == _state(general)
+
+
+def test_the_fast_path_equals_the_general_path_on_random_bundles():
+    """The C fast path (hostsim/_kernels.c apply_plain) against the general path over random
+    bundles of the usual frames and odd ones, dead controllers and controllers out of velocity
+    control, stale and real-time answers."""
+    rng = random.Random(11)
+    fast, general = make_sim([[0, 0, 0], [1, 0, 0], [2, 0, 0]]), make_sim([[0, 0, 0], [1, 0, 0], [2, 0, 0]])
+    general._apply_plain = lambda *a: None
+    for sim in (fast, general):
+        sim.set_telemetry(3)
+    speeds = [0.0, -0.0, 0.3, -2.5, 1e9, -1e9, 3.4e38, float("inf"), float("-inf"), float("nan"), 1e-40]
+    seq = 0
+    for trial in range(3000):
+        tick = trial // 3
+        frames = []
+        usual = rng.random() < 0.7                     # only the frames of the fast path
+        for _ in range(rng.randint(0, 6)):
+            r = rng.random() * (0.8 if usual else 1.0)
+            if r < 0.45:
+                v = rng.choice(speeds) if rng.random() < 0.4 else rng.uniform(-30.0, 30.0)
+                frames.append(m.encode(m.SetInputVel(v, 0.0), rng.choice(m.WHEEL_NODES)))
+            elif r < 0.65:
+                seq = (seq + 1) & 3
+                payload = bytes(rng.randrange(256) for _ in range(rng.randint(1, 20)))
+                frames += [m.encode(m.RadioTx(part, frag)) for frag, part in m.fragments(payload, m.RADIO_TX_CHUNK, seq)]
+            elif r < 0.8:
+                frames.append(m.encode(m.Telemetry(rng.randrange(5), 3, 0, rng.uniform(-1e3, 1e3))))
+            elif r < 0.85:
+                frames.append((m.odrive_id(rng.choice(m.WHEEL_NODES), m.SetInputVel.CMD), bytes(rng.randrange(9))))
+            elif r < 0.88:
+                frames.append(m.encode(m.SetControllerMode(rng.choice([m.CONTROL_MODE_VELOCITY, 3]),
+                                                           m.INPUT_MODE_PASSTHROUGH), rng.choice(m.WHEEL_NODES)))
+            elif r < 0.9:
+                frames.append((rng.randrange(0x800), bytes(rng.randrange(9))))
+            else:
+                frames.append(m.encode(m.TickDone(tick if rng.random() < 0.8 else tick + 1, rng.randrange(40), 0)))
+        if rng.random() < 0.03:
+            frames.append(m.encode(m.TickDone(tick + 1, 0, 0)))          # stale
+        elif rng.random() < 0.85:
+            frames.insert(rng.randint(0, len(frames)), m.encode(m.TickDone(tick, rng.randrange(40), 0)))
+        dead = (rng.randrange(3), rng.randrange(2)) if rng.random() < 0.05 else None
+        for sim in (fast, general):
+            sim.board.dead[:] = False
+            if dead is not None:
+                sim.board.dead[dead] = True                                # that controller is unpowered
+        rid = rng.randrange(3)
+        payload = pack(frames)
+        if not usual and rng.random() < 0.1:
+            payload = payload[:rng.randrange(len(payload) + 1)]          # torn bundle
+        expect = None if rng.random() < 0.1 else tick
+        for sim in (fast, general):
+            sim.t_s = tick * 0.1
+        assert fast.apply(rid, payload, expect_tick=expect) == general.apply(rid, payload, expect_tick=expect)
+        assert _state(fast) == _state(general), (trial, frames)
+    assert fast.counters.stale > 50 and fast.board.rejected > 50 and fast.counters.radio_broadcasts > 500
