@@ -12,6 +12,7 @@ so a hundred robots seeing each other cost no Python loop per reading.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -26,6 +27,27 @@ RAB_DTYPE = np.dtype([("can_id", "<u2"), ("dlc", "u1"), ("robot_id", "<u2"), ("r
 PROX_DTYPE = np.dtype([("can_id", "<u2"), ("dlc", "u1"), ("beams", "<u2", (m.PROXIMITY_BEAMS_PER_FRAME,))])
 HEARTBEAT_PERIOD_S = 0.1      # ODrive's cyclic heartbeat
 TWO_PI = 2.0 * math.pi
+
+
+_RX_HDR = {k: struct.pack("<HB", m.RadioRx.CAN_ID, 3 + k) for k in range(m.RADIO_RX_CHUNK + 1)}   # by chunk length
+_RX_SRC_FRAG = struct.Struct("<HB").pack
+
+
+def encode_radio_rx(src: int, payload: bytes, seq: int) -> bytes:
+    """A received radio packet as the radio module hands it to robot ``dst``: its RADIO_RX frames
+    (``m.fragments`` of RADIO_RX_CHUNK bytes with sequence number seq, each ``m.RadioRx(src,
+    part, frag)``), bundled, byte for byte as ``pack`` of the catalogue's encoder (a test
+    compares) without a message object per fragment."""
+    n = len(payload)
+    if n > m.MAX_RADIO_PAYLOAD:
+        raise ValueError(f"radio payload of {n} bytes exceeds {m.MAX_RADIO_PAYLOAD}")
+    chunk = m.RADIO_RX_CHUNK
+    if n <= chunk:                                       # one fragment (an empty payload too)
+        return _RX_HDR[n] + _RX_SRC_FRAG(src, (seq & 3) << 6) + payload
+    count = -(-n // chunk)
+    head = (seq & 3) << 6 | (count - 1)
+    return b"".join([_RX_HDR[len(part)] + _RX_SRC_FRAG(src, head | k << 3) + part
+                     for k, part in enumerate([payload[j:j + chunk] for j in range(0, n, chunk)])])
 
 
 def encode_rab(ids: np.ndarray, ranges_m: np.ndarray, bearings_rad: np.ndarray, anonymous: bool = False) -> bytes:

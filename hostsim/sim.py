@@ -22,7 +22,7 @@ from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
 from ._kernels import apply_plain
 from .faults import FaultPlan
-from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_proximity_all, encode_rab,
+from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_proximity_all, encode_radio_rx, encode_rab,
                       encode_rab_all)
 from .kinematics import diff_drive_steps, integrate_diff_drive
 from .motors import WheelMotors
@@ -255,20 +255,20 @@ class Simulator:
         when sent, through the channel's impairments), ids preserved, in a deterministic order."""
         due = self._last_delivered = self.radio.deliver(self.t_s)
         cache: dict[tuple[int, bytes], bytes] = {}
+        get, rx_seq = cache.get, self._rx_seq
         out = []
-        for dst, items in enumerate(due):
-            if not items or not self.alive[dst]:
+        for items, alive in zip(due, self.alive.tolist()):
+            if not items or not alive:
                 out.append(b"")
                 continue
             frames = []
             for item in items:
-                frame = cache.get(item)
+                frame = get(item)
                 if frame is None:                  # encoded once, heard by many
                     src, payload = item
-                    seq = self._rx_seq[src]
-                    self._rx_seq[src] = (seq + 1) & 3
-                    frame = cache[item] = pack([m.encode(m.RadioRx(src, part, frag))
-                                                for frag, part in m.fragments(payload, m.RADIO_RX_CHUNK, seq)])
+                    seq = rx_seq[src]
+                    rx_seq[src] = (seq + 1) & 3
+                    frame = cache[item] = encode_radio_rx(src, payload, seq)
                 frames.append(frame)
             out.append(b"".join(frames))
         return out

@@ -169,6 +169,19 @@ def test_whole_tick_encoders_are_the_per_robot_ones_byte_for_byte():
     assert board.status_all(True) is None          # a dead controller's robot sends fewer frames
 
 
+def test_radio_rx_frames_are_the_catalogues_byte_for_byte():
+    from bus import messages as m
+    from bus.frames import pack
+    from hostsim.devices import encode_radio_rx
+    rng = np.random.default_rng(3)
+    for n in list(range(m.MAX_RADIO_PAYLOAD + 1)) * 4:
+        payload, src, seq = rng.bytes(n), int(rng.integers(0, 65536)), int(rng.integers(0, 8))
+        assert encode_radio_rx(src, payload, seq) == pack(
+            [m.encode(m.RadioRx(src, part, frag)) for frag, part in m.fragments(payload, m.RADIO_RX_CHUNK, seq)])
+    with pytest.raises(ValueError):
+        encode_radio_rx(0, bytes(m.MAX_RADIO_PAYLOAD + 1), 0)
+
+
 @settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), beams=st.sampled_from([1, 3, 8, 16, 64]))
 def test_proximity_ring_is_every_ray_against_every_body_bit_for_bit(seed, n, beams):
