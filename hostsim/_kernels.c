@@ -390,6 +390,68 @@ done:
     return result;
 }
 
+/* rab_pairs(poses, alive, range2, n, ids, ranges, bearings, counts, wrap) -> K
+ * hostsim.sensors.RangeBearingSensor.read_flat's geometry (without occlusion), robot by robot i,
+ * then ascending j != i, both alive: dx = x_j - x_i, dy = y_j - y_i seen when dx*dx + dy*dy <=
+ * range2; each reading k: ids[k] = j, ranges[k] = hypot(dx, dy), bearings[k] = atan2(dy, dx) -
+ * theta_i, wrapped to (-pi, pi] as kinematics.wrap_angle when wrap; counts[i] = i's readings.
+ * poses float64 (n, 3); alive bool (n,); ids int64, ranges, bearings float64 with room for
+ * n (n - 1) readings; counts int64 (n,). The operations of the numpy formulation (_pairwise,
+ * _within, np.hypot, np.arctan2), element by element. */
+static PyObject *rab_pairs(PyObject *self, PyObject *args)
+{
+    Py_buffer pb, ab, ib, rb, bb, cb;
+    double range2;
+    Py_ssize_t n;
+    int wrap;
+    if (!PyArg_ParseTuple(args, "y*y*dnw*w*w*w*p", &pb, &ab, &range2, &n, &ib, &rb, &bb, &cb, &wrap))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&pb, n * 3, 8, "poses") || check_len(&ab, n, 1, "alive") ||
+        check_len(&cb, n, 8, "counts"))
+        goto done;
+    if (ib.len < n * (n - 1) * 8 || rb.len < n * (n - 1) * 8 || bb.len < n * (n - 1) * 8) {
+        PyErr_SetString(PyExc_ValueError, "rab_pairs: outputs need room for n (n - 1) readings");
+        goto done;
+    }
+    {
+        const double *p = (const double *)pb.buf;
+        const unsigned char *ok = (const unsigned char *)ab.buf;
+        int64_t *ids = (int64_t *)ib.buf, *counts = (int64_t *)cb.buf;
+        double *ranges = (double *)rb.buf, *bearings = (double *)bb.buf;
+        Py_ssize_t k = 0;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const Py_ssize_t k0 = k;
+            if (ok[i]) {
+                const double xi = p[3 * i], yi = p[3 * i + 1], thi = p[3 * i + 2];
+                for (Py_ssize_t j = 0; j < n; j++) {
+                    if (j == i || !ok[j])
+                        continue;
+                    const double dx = p[3 * j] - xi, dy = p[3 * j + 1] - yi;
+                    if (!(dx * dx + dy * dy <= range2))
+                        continue;
+                    double b = atan2(dy, dx) - thi;
+                    if (wrap) {
+                        b = mod_two_pi(b + PI) - PI;
+                        if (b <= -PI)
+                            b += TWO_PI;
+                    }
+                    ids[k] = j;
+                    ranges[k] = hypot(dx, dy);
+                    bearings[k] = b;
+                    k++;
+                }
+            }
+            counts[i] = k - k0;
+        }
+        result = PyLong_FromSsize_t(k);
+    }
+done:
+    PyBuffer_Release(&pb); PyBuffer_Release(&ab); PyBuffer_Release(&ib); PyBuffer_Release(&rb);
+    PyBuffer_Release(&bb); PyBuffer_Release(&cb);
+    return result;
+}
+
 static unsigned int get_u16(const unsigned char *p) { return p[0] | (p[1] << 8); }
 static unsigned long get_u32(const unsigned char *p)
 {
@@ -539,6 +601,7 @@ static PyMethodDef methods[] = {
     {"encode_status_frames", encode_status_frames, METH_VARARGS, "Every robot's motor-controller frames."},
     {"ray_segments_min", ray_segments_min, METH_VARARGS, "Rays against segments: the nearest hits."},
     {"ray_bodies_min", ray_bodies_min, METH_VARARGS, "Proximity beams against the other robots' bodies."},
+    {"rab_pairs", rab_pairs, METH_VARARGS, "The range-and-bearing readings of every robot."},
     {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},
     {NULL, NULL, 0, NULL},
 };

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from hostsim.kinematics import wrap_angle
-from hostsim._kernels import ray_bodies_min
+from hostsim._kernels import rab_pairs, ray_bodies_min
 from hostsim.rays import RAY_EPS_M
 from hostsim.world import World
 
@@ -99,15 +99,26 @@ class RangeBearingSensor:
         n = len(p)
         if n == 0:
             return np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, np.int64)
+        noisy = self.range_noise_m > 0.0 or self.bearing_noise_rad > 0.0
+        if not self.occlusion:        # in C (hostsim/_kernels.c rab_pairs), the arithmetic below
+            m = n * (n - 1)
+            ids, ranges, bearings = np.empty(m, np.int64), np.empty(m), np.empty(m)
+            counts = np.empty(n, np.int64)
+            k = rab_pairs(np.ascontiguousarray(p), _alive_mask(n, alive), self.range_m * self.range_m, n,
+                          ids, ranges, bearings, counts, not noisy)
+            ids, ranges, bearings = ids[:k], ranges[:k], bearings[:k]
+            if not noisy:
+                return ids, ranges, bearings, counts        # bearings wrapped in C
+            ranges, bearings = self._add_noise(ranges, bearings, np.cumsum(counts), rngs)
+            return ids, ranges, wrap_angle(bearings), counts
         dx, dy, seen = _within(p, self.range_m, alive)
-        if self.occlusion:
-            seen = self._unoccluded(p, world, seen)
+        seen = self._unoccluded(p, world, seen)
         rows, cols = np.nonzero(seen)                  # row-major: by i, then ascending j
         ux, uy = dx[rows, cols], dy[rows, cols]
         ranges = np.hypot(ux, uy)
         bearings = np.arctan2(uy, ux) - p[rows, 2]
         counts = np.count_nonzero(seen, axis=1)
-        if self.range_noise_m > 0.0 or self.bearing_noise_rad > 0.0:
+        if noisy:
             ranges, bearings = self._add_noise(ranges, bearings, np.cumsum(counts), rngs)
         return cols.astype(np.int64), ranges, wrap_angle(bearings), counts
 

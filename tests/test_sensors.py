@@ -224,3 +224,41 @@ def test_radio_links():
     np.testing.assert_array_equal(links, expected)
     dead = radio_links(p, 1.5, alive=np.array([True, False, True, True]))
     assert not dead[1].any() and not dead[:, 1].any() and dead[0, 3]
+
+
+def _read_flat_numpy(sensor, poses, rngs, alive):
+    """RangeBearingSensor.read_flat as numpy computed it before hostsim/_kernels.c rab_pairs
+    (without occlusion): the reference the kernel must equal bit for bit."""
+    from hostsim.kinematics import wrap_angle
+    from hostsim.sensors import _within
+    p = np.asarray(poses, dtype=np.float64)
+    dx, dy, seen = _within(p, sensor.range_m, alive)
+    rows, cols = np.nonzero(seen)
+    ux, uy = dx[rows, cols], dy[rows, cols]
+    ranges = np.hypot(ux, uy)
+    bearings = np.arctan2(uy, ux) - p[rows, 2]
+    counts = np.count_nonzero(seen, axis=1)
+    if sensor.range_noise_m > 0.0 or sensor.bearing_noise_rad > 0.0:
+        ranges, bearings = sensor._add_noise(ranges, bearings, np.cumsum(counts), rngs)
+    return cols.astype(np.int64), ranges, wrap_angle(bearings), counts
+
+
+def test_rab_readings_are_the_numpy_formulations_bit_for_bit():
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        n = int(rng.integers(1, 40))
+        poses = np.column_stack([rng.uniform(-4, 4, (n, 2)), rng.uniform(-12, 12, n)])
+        if trial % 4 == 0 and n > 2:          # edge cases: coincident robots, one exactly at the range
+            poses[1, :2] = poses[0, :2]
+            poses[2, :2] = poses[0, :2] + (2.5, 0.0)
+            poses[0, 2] = math.pi
+        if trial % 7 == 0:
+            poses[:, :2] = np.round(poses[:, :2] * 4) / 4       # ties in distance and bearing
+        alive = None if trial % 3 else rng.random(n) < 0.8
+        noise = [(0.0, 0.0), (0.02, 0.0), (0.0, 0.05), (0.01, 0.03)][trial % 4]
+        sensor = RangeBearingSensor(2.5, *noise)
+        seeds = [[trial, i] for i in range(n)]
+        got = sensor.read_flat(poses, World(), [np.random.default_rng(s) for s in seeds], alive)
+        want = _read_flat_numpy(sensor, poses, [np.random.default_rng(s) for s in seeds], alive)
+        for a, b in zip(got, want):
+            assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
