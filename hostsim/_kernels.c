@@ -452,6 +452,61 @@ done:
     return result;
 }
 
+/* radio_direct(poses, alive, srcs, range_m, n, items, direct) -> copies
+ * hostsim.radio.RadioChannel.broadcast_many's clean path: for each sender srcs[row] (ascending),
+ * then each dst ascending, dst != src and alive, hypot(x_dst - x_src, y_dst - y_src) <= range_m:
+ * append items[row] (the sender's (src, payload)) to direct[dst]; returns the number of copies.
+ * poses float64 (n, 3); alive bool (n,); srcs a list of ints; items a list as long as srcs;
+ * direct a list of n lists. The comparison of the numpy formulation (np.hypot of the differences). */
+static PyObject *radio_direct(PyObject *self, PyObject *args)
+{
+    Py_buffer pb, ab;
+    PyObject *srcs, *items, *direct;
+    double range_m;
+    Py_ssize_t n;
+    if (!PyArg_ParseTuple(args, "y*y*O!dnO!O!", &pb, &ab, &PyList_Type, &srcs, &range_m, &n, &PyList_Type, &items,
+                          &PyList_Type, &direct))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&pb, n * 3, 8, "poses") || check_len(&ab, n, 1, "alive"))
+        goto done;
+    if (PyList_GET_SIZE(items) != PyList_GET_SIZE(srcs) || PyList_GET_SIZE(direct) != n) {
+        PyErr_SetString(PyExc_ValueError, "radio_direct: items must match srcs, direct must have n lists");
+        goto done;
+    }
+    {
+        const double *p = (const double *)pb.buf;
+        const unsigned char *ok = (const unsigned char *)ab.buf;
+        Py_ssize_t copies = 0;
+        for (Py_ssize_t row = 0; row < PyList_GET_SIZE(srcs); row++) {
+            const Py_ssize_t src = PyLong_AsSsize_t(PyList_GET_ITEM(srcs, row));
+            if (src == -1 && PyErr_Occurred())
+                goto done;
+            if (src < 0 || src >= n) {
+                PyErr_Format(PyExc_ValueError, "radio_direct: sender %zd of %zd robots", src, n);
+                goto done;
+            }
+            PyObject *item = PyList_GET_ITEM(items, row);
+            const double xs = p[3 * src], ys = p[3 * src + 1];
+            for (Py_ssize_t dst = 0; dst < n; dst++) {
+                if (dst == src || !ok[dst] || !(hypot(p[3 * dst] - xs, p[3 * dst + 1] - ys) <= range_m))
+                    continue;
+                PyObject *inbox = PyList_GET_ITEM(direct, dst);
+                if (!PyList_Check(inbox) || PyList_Append(inbox, item) < 0) {
+                    if (!PyErr_Occurred())
+                        PyErr_SetString(PyExc_TypeError, "radio_direct: direct must hold lists");
+                    goto done;
+                }
+                copies++;
+            }
+        }
+        result = PyLong_FromSsize_t(copies);
+    }
+done:
+    PyBuffer_Release(&pb); PyBuffer_Release(&ab);
+    return result;
+}
+
 static unsigned int get_u16(const unsigned char *p) { return p[0] | (p[1] << 8); }
 static unsigned long get_u32(const unsigned char *p)
 {
@@ -602,6 +657,7 @@ static PyMethodDef methods[] = {
     {"ray_segments_min", ray_segments_min, METH_VARARGS, "Rays against segments: the nearest hits."},
     {"ray_bodies_min", ray_bodies_min, METH_VARARGS, "Proximity beams against the other robots' bodies."},
     {"rab_pairs", rab_pairs, METH_VARARGS, "The range-and-bearing readings of every robot."},
+    {"radio_direct", radio_direct, METH_VARARGS, "A tick's clean radio broadcasts into the receivers' inboxes."},
     {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},
     {NULL, NULL, 0, NULL},
 };

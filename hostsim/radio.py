@@ -46,6 +46,8 @@ import numpy as np
 
 from bus.impairments import CAUSE_BURST, CAUSE_RANDOM, DUE_EPS_S, Link, LinkSpec, LinkStats, Window, link_rng
 
+from ._kernels import radio_direct
+
 CAUSE_RANGE = "range"
 CAUSE_BLOCKED = "blocked"
 CAUSE_PARTITION = "partition"
@@ -334,25 +336,24 @@ class RadioChannel:
         if len(payloads) != self.n:
             raise ValueError(f"{len(payloads)} payloads for {self.n} robots")
         xy, ok = self._check(poses, alive)
-        srcs = [i for i, p in enumerate(payloads) if p is not None and ok[i]]
+        srcs = [i for i, (p, live) in enumerate(zip(payloads, ok.tolist())) if p is not None and live]
         if not srcs:
+            return
+        if self._plain and not any(p.active(t_s) for p in self.partitions):
+            # Clean everywhere, no geometry beyond range: straight to the inboxes, in C
+            # (hostsim/_kernels.c radio_direct: the range test below, sender by sender).
+            direct = self._direct_open(t_s, srcs[0])
+            self._direct_src = srcs[-1]
+            k = radio_direct(np.ascontiguousarray(poses, dtype=np.float64).reshape(self.n, 3), ok, srcs,
+                             self.range_m, self.n, [(src, payloads[src]) for src in srcs], direct)
+            self.stats.sent += k
+            self._direct_count += k
             return
         dx = xy[None, :, 0] - xy[srcs, None, 0]
         dy = xy[None, :, 1] - xy[srcs, None, 1]
         d = np.hypot(dx, dy)                                   # (S, n)
         cand = ok[None, :] & (d <= self.range_m)
         cand[np.arange(len(srcs)), srcs] = False
-        if self._plain and not any(p.active(t_s) for p in self.partitions):
-            # Clean everywhere, no geometry beyond range: straight to the inboxes.
-            direct = self._direct_open(t_s, srcs[0])
-            self._direct_src = srcs[-1]
-            rows, dsts = np.nonzero(cand)
-            self.stats.sent += len(dsts)
-            self._direct_count += len(dsts)
-            for row, dst in zip(rows.tolist(), dsts.tolist()):
-                src = srcs[row]
-                direct[dst].append((src, payloads[src]))
-            return
         for row, src in enumerate(srcs):
             dsts = np.flatnonzero(cand[row])
             self._transmit(t_s, src, payloads[src], dsts, d[row, dsts], xy, world)

@@ -413,3 +413,27 @@ def test_channel_matches_one_link_per_pair(base, over, ops, seed):
     total = {k: sum(lk.stats.as_dict()[k] for lk in ref.values())
              for k in ("sent", "delivered", "dropped", "duplicated")}
     assert {k: ch.counters()[k] for k in total} == total
+
+
+def test_clean_broadcast_many_equals_broadcasts_on_random_swarms():
+    """The clean channel's batch (hostsim/_kernels.c radio_direct) against one ``broadcast`` per
+    sender: the same copies to the same inboxes in the same order, the same counts; robots dead,
+    silent, at the range exactly, coincident; finite and infinite ranges."""
+    rng = np.random.default_rng(9)
+    for trial in range(300):
+        n = int(rng.integers(1, 25))
+        range_m = [2.0, 0.5, math.inf][trial % 3]
+        poses = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(-4, 4, n)]
+        if trial % 4 == 0 and n > 2:
+            poses[1, :2] = poses[0, :2]
+            poses[2, :2] = poses[0, :2] + (0.0, 2.0)
+        alive = rng.random(n) < 0.85
+        payloads = [bytes(rng.bytes(int(rng.integers(0, 9)))) if rng.random() < 0.8 else None for _ in range(n)]
+        a, b = RadioChannel(n, range_m, seed=1), RadioChannel(n, range_m, seed=1)
+        for t in (0.0, 0.1):
+            a.broadcast_many(t, payloads, poses, alive=alive)
+            for i, pl in enumerate(payloads):
+                if pl is not None:
+                    b.broadcast(t, i, pl, poses, alive=alive)
+            assert a.deliver(t) == b.deliver(t)
+        assert a.counters() == b.counters()
