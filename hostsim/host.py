@@ -28,6 +28,8 @@ from .processes import Action, RestartPolicy, RobotControl, scheduled_actions
 from .sim import Simulator
 from .transport import HostTransport
 
+_NONE_GONE: frozenset[int] = frozenset()   # Host._handle_deaths when nothing changed
+
 
 @dataclass
 class HostResult:
@@ -134,6 +136,9 @@ class Host:
 
     def _handle_deaths(self) -> set[int]:
         """Robots whose liveliness went (down now) or came back (admitted now); returns the gone."""
+        if not (self._gone or self._appeared or self._suspects):
+            return _NONE_GONE       # the usual case, read without the lock: the transport's thread
+                                    # appends under it and then wakes recv, so the next call sees it
         with self._lock:
             gone, self._gone = self._gone, []
             back, self._appeared = self._appeared, []
