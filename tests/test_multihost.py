@@ -4,6 +4,7 @@ A lockstep run split across the two gives the same trajectory as on one host; a 
 dies takes its robots with it and the run goes on; started again, its robots rejoin."""
 import json
 import os
+import socket
 import subprocess
 import sys
 import threading
@@ -29,6 +30,29 @@ def other_host():
         yield ns, here
     finally:
         ctx.__exit__(None, None, None)
+
+
+def test_two_namespace_pairs_at_once_get_subnets_of_their_own():
+    """Two users of tools.netns at once (two test workers) whose tags drew the same subnet
+    number: the second takes the next free one, and each namespace reaches its own address."""
+    from tools.netns import NamespaceError, other_host as make
+    try:
+        first = make("7")
+        ns1, here1, there1 = first.__enter__()
+    except NamespaceError as exc:
+        pytest.skip(f"cannot create a network namespace here ({exc})")
+    try:
+        with make("107") as (ns2, here2, there2):
+            assert here1 != here2 and there1.rsplit(".", 2)[0] != there2.rsplit(".", 2)[0]
+            for ns, here in ((ns1, here1), (ns2, here2)):
+                with socket.create_server((here, 0)) as srv:          # this side, on that pair's address
+                    port = srv.getsockname()[1]
+                    dial = subprocess.run(["ip", "netns", "exec", ns, sys.executable, "-c",
+                                           f"import socket; socket.create_connection(('{here}', {port}), 5)"],
+                                          capture_output=True, text=True, timeout=30)
+                    assert dial.returncode == 0, dial.stderr
+    finally:
+        first.__exit__(None, None, None)
 
 
 def shoal(*args):
