@@ -176,6 +176,40 @@ def access_control(run_id: str, n_robots: int, remote: frozenset[int] = frozense
             "policies": policies}
 
 
+OWNER_FILE = "owner"        # in a run's credentials directory: "<pid> <process start time>" of its launcher
+
+
+def _process_start(pid: int) -> str | None:
+    """The start time of process ``pid`` (field 22 of /proc/PID/stat), None if there is none."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read()
+    except OSError:
+        return None
+    return stat[stat.rindex(b")") + 2:].split()[19].decode()
+
+
+def sweep_orphans(parent: str | os.PathLike | None = None) -> list[Path]:
+    """Remove the credentials directories of runs whose launcher died without removing them (a
+    SIGKILL, a power cut): those in ``parent`` (default: the temporary directory) whose owner
+    file names a process that no longer exists (pid and start time, so a reused pid does not keep
+    one alive). Directories of other users, and those without an owner file, are left alone.
+    Returns what was removed."""
+    root = Path(parent or tempfile.gettempdir())
+    removed = []
+    for d in root.glob("shoal-*-*"):
+        try:
+            if not d.is_dir() or d.is_symlink() or d.stat().st_uid != os.getuid():
+                continue
+            pid, start = (d / OWNER_FILE).read_text().split()
+        except (OSError, ValueError):
+            continue
+        if _process_start(int(pid)) != start:
+            shutil.rmtree(d, ignore_errors=True)
+            removed.append(d)
+    return removed
+
+
 class RunAuth:
     """One run's credentials: ``RunAuth(run_id, n_robots)`` writes a private directory with the
     router's user/password dictionary, one credentials file per robot (``path(k)``) and the
@@ -187,11 +221,13 @@ class RunAuth:
     def __init__(self, run_id: str, n_robots: int, parent: str | os.PathLike | None = None,
                  remote: frozenset[int] = frozenset(), listen: tuple[str, ...] = ()) -> None:
         self.run_id, self.n_robots, self.remote = run_id, n_robots, frozenset(remote)
+        sweep_orphans(parent)
         self.directory = Path(tempfile.mkdtemp(prefix=f"shoal-{run_id}-", dir=parent))   # mode 0700
         self.observer_path = self.directory / "observer.json"
         self.remote_path = self.directory / "robothost.json"     # for shoal robots on other machines
         self.tls = None
         try:
+            _write_private(self.directory / OWNER_FILE, f"{os.getpid()} {_process_start(os.getpid())}\n")
             tls_listen = [e for e in listen if e.startswith("tls/")]
             if tls_listen:
                 from . import zenoh_tls                          # cryptography: host side, TLS runs only
@@ -233,4 +269,4 @@ class RunAuth:
 
 
 __all__ = ["Credentials", "CredentialsError", "DISABLE_ENV", "OBSERVER_USER", "RunAuth", "TlsClient", "access_control",
-           "enabled", "observer_rules", "robot_rules", "robot_user"]
+           "enabled", "observer_rules", "robot_rules", "robot_user", "sweep_orphans"]

@@ -52,7 +52,7 @@ def test_credentials_are_private_files_and_never_printed(router):
     _bus, auth, _ep, _tok = router
     assert stat.S_IMODE(os.stat(auth.directory).st_mode) == 0o700
     files = sorted(p.name for p in auth.directory.iterdir())
-    assert files == ["observer.json", "robot_0.json", "robot_1.json", "robot_2.json", "users.txt"]
+    assert files == ["observer.json", "owner", "robot_0.json", "robot_1.json", "robot_2.json", "users.txt"]
     for p in auth.directory.iterdir():
         assert stat.S_IMODE(os.stat(p).st_mode) == 0o600
     creds = [auth.credentials(k) for k in range(3)]
@@ -64,6 +64,24 @@ def test_credentials_are_private_files_and_never_printed(router):
     finally:
         other.close()
     assert not other.directory.exists()
+
+
+def test_a_killed_launchers_credentials_are_removed_by_the_next_run(tmp_path):
+    """A launcher killed with SIGKILL cannot remove its credentials directory; the next run's
+    RunAuth does (its owner, pid and start time, is gone), and leaves a live run's alone."""
+    code = ("import sys, os, signal; sys.path.insert(0, sys.argv[2]);"
+            "from bus.zenoh_auth import RunAuth; a = RunAuth('dead', 2, parent=sys.argv[1]);"
+            "print(a.directory, flush=True); os.kill(os.getpid(), signal.SIGKILL)")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path), str(ROOT)], capture_output=True, text=True)
+    dead = Path(out.stdout.strip())
+    assert out.returncode == -9 and (dead / "robot_1.json").exists()          # what SIGKILL leaves behind
+    foreign = tmp_path / "shoal-old-format"                                    # no owner file: not ours to judge
+    foreign.mkdir()
+    with RunAuth("live", 2, parent=tmp_path) as live:
+        assert not dead.exists() and foreign.exists() and live.directory.exists()
+        with RunAuth("next", 2, parent=tmp_path) as nxt:
+            assert live.directory.exists() and nxt.directory.exists()          # a live owner keeps its own
+        assert zenoh_auth.sweep_orphans(tmp_path) == []
 
 
 @pytest.mark.parametrize("how", ["none", "wrong password", "another run's credentials"])
