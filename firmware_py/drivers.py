@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import struct
+from itertools import chain as _chain
 
 from bus import messages as m
 from bus.frames import BundleWriter
@@ -23,6 +24,7 @@ REARM_INTERVAL_S = 0.5   # how often the motor driver retries arming an axis tha
 # the catalogue's own layouts, without building a message object; a length the catalogue's
 # ``decode`` rejects raises MalformedFrame (the runtime counts and drops it), as decode would.
 _Malformed = m.MalformedFrame
+_StructError = struct.error
 _CLOCK_UNPACK = m.ClockTick.FMT.unpack
 _RAB_ID, _RAB_UNPACK = m.RabReading.CAN_ID, m.RabReading.FMT.unpack
 _PROX_UNPACK = m.Proximity.FMT.unpack
@@ -186,36 +188,41 @@ class RabDriver:
         follow it in the iterator ``rest`` of (can_id, data) frames, in one loop (the bulk of a
         big swarm's traffic). Returns the number of those frames whose length is wrong (the
         runtime counts them as malformed: dropped) and the first frame of ``rest`` that is not a
-        RAB_READING (None at the end)."""
+        RAB_READING (None at the end). A wrong length is the unpack's struct.error (it accepts
+        exactly 8 bytes); ``k`` counts the readings of the set, ``cap`` the pool's size."""
         bad = 0
         nbs = self.neighbours
         pool = self._pool
+        k = len(nbs)
+        cap = len(pool)
         rab_id = _RAB_ID
-        while True:
-            if len(data) == 8:
-                robot_id, range_mm, bearing, index, count = _RAB_UNPACK(data)
-                if index == 0:
-                    if len(nbs) != self._expect:
-                        self.incomplete += 1
-                    self.neighbours = nbs = []
-                    self._expect = count
-                if count:
-                    k = len(nbs)
-                    if k >= len(pool):
-                        pool.append(Neighbour(0, 0.0, 0.0))
-                    n = pool[k]
-                    n.id = -1 if robot_id == _ANONYMOUS_ID else robot_id
-                    n.range_m = range_mm / _RANGE_SCALE
-                    n.bearing_rad = bearing / _BEARING_SCALE
-                    nbs.append(n)
-            else:
-                bad += 1
-            frame = next(rest, None)
-            if frame is None:
-                return bad, None
-            can_id, data = frame
+        unpack = _RAB_UNPACK
+        anonymous, range_scale, bearing_scale = _ANONYMOUS_ID, _RANGE_SCALE, _BEARING_SCALE
+        for can_id, data in _chain(((rab_id, data),), rest):
             if can_id != rab_id:
-                return bad, frame
+                return bad, (can_id, data)
+            try:
+                robot_id, range_mm, bearing, index, count = unpack(data)
+            except _StructError:
+                bad += 1
+                continue
+            if index == 0:
+                if k != self._expect:
+                    self.incomplete += 1
+                self.neighbours = nbs = []
+                k = 0
+                self._expect = count
+            if count:
+                if k >= cap:
+                    pool.append(Neighbour(0, 0.0, 0.0))
+                    cap += 1
+                n = pool[k]
+                k += 1
+                n.id = -1 if robot_id == anonymous else robot_id
+                n.range_m = range_mm / range_scale
+                n.bearing_rad = bearing / bearing_scale
+                nbs.append(n)
+        return bad, None
 
 
 class ProximityDriver:
