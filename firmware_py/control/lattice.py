@@ -160,7 +160,12 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
     a little coarser than the range (robots two cells apart are farther than the range: the test
     would fail); it stops early once no robot of the sector is left unreached (the others cannot
     be candidates). The group, a connected component, does not depend on the order of the
-    search. ``q.s``: in the sector and not reached yet."""
+    search. ``q.s``: in the sector and not reached yet. Each cell's list holds the robots of the
+    cell and of its two neighbours along y (a strip of three), so a reached robot looks at three
+    lists for the 3 x 3 cells around it. The link test's squares are ``**`` (the C library's
+    pow, which can differ from x * x by an ulp): d2, the sum of the correctly rounded products,
+    decides it when it is more than 1e-12 (relative) away from gr^2 (the two sums cannot
+    disagree there) and finite (``**`` raises on an overflow); otherwise ``**`` does."""
     group = []
     rest = []
     for p in pts:
@@ -184,6 +189,10 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
             need += inside
     if need and n_du:                                   # n_du > 0: the range is > 0
         gr2 = gr * gr
+        if 1e-280 < gr2 < 1e280:                        # the link test's sure bounds (the docstring)
+            lo2, hi2 = gr2 * (1.0 - 1e-12), gr2 * (1.0 + 1e-12)
+        else:
+            lo2, hi2 = -1.0, _INF
         inv = 1.0 / (gr * _CELL_MARGIN)                 # cells per metre
         floor = math.floor
         r_max = pts[-1].r                               # sorted: |x|, |y| <= r <= r_max
@@ -191,33 +200,45 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
         rows = floor(r_max * inv) - lo + 2
         if rows * rows > _GRID_MAX_CELLS_PER_PT * len(pts) + 64:
             return _outside_group_scan(group, n_du, rest, need, gr2)
+        base = lo * rows + lo
         grid: list = [None] * (rows * rows)
         for p in group:
-            p.c = (floor(p.x * inv) - lo) * rows + (floor(p.y * inv) - lo)
+            p.c = floor(p.x * inv) * rows + floor(p.y * inv) - base
         for q in rest:
-            q.c = c = (floor(q.x * inv) - lo) * rows + (floor(q.y * inv) - lo)
+            q.c = c = floor(q.x * inv) * rows + floor(q.y * inv) - base
             q.reached = False
+            cell = grid[c - 1]                          # the strips that hold q's cell
+            if cell is None:
+                grid[c - 1] = [q]
+            else:
+                cell.append(q)
             cell = grid[c]
             if cell is None:
                 grid[c] = [q]
             else:
                 cell.append(q)
-        r1, r0, r_1 = rows + 1, rows, rows - 1
-        k = 0
-        while need and k < len(group):
-            p = group[k]
-            k += 1
+            cell = grid[c + 1]
+            if cell is None:
+                grid[c + 1] = [q]
+            else:
+                cell.append(q)
+        for p in group:                                 # grows as robots are reached
+            if not need:
+                break
             px, py = p.x, p.y
             b = p.c
-            for cell in (grid[b - r1], grid[b - r0], grid[b - r_1], grid[b - 1], grid[b],
-                         grid[b + 1], grid[b + r_1], grid[b + r0], grid[b + r1]):
+            for cell in (grid[b - rows], grid[b], grid[b + rows]):
                 if cell is not None:
                     for q in cell:
-                        if not q.reached and (px - q.x) ** 2 + (py - q.y) ** 2 < gr2:
-                            q.reached = True
-                            group.append(q)
-                            need -= q.s
-                            q.s = False
+                        if not q.reached:
+                            dx = px - q.x
+                            dy = py - q.y
+                            d2 = dx * dx + dy * dy
+                            if d2 < lo2 or ((d2 <= hi2 or d2 == _INF) and dx ** 2 + dy ** 2 < gr2):
+                                q.reached = True
+                                group.append(q)
+                                need -= q.s
+                                q.s = False
     return group[:n_du], ([q for q in rest if q.s] if need else [])
 
 
