@@ -33,13 +33,15 @@ def points(neighbours, pool: list[Pt]) -> list[Pt]:
     raw = []
     append = raw.append
     fmod = math.fmod
+    inf, pi, two_pi = _INF, _PI, _TWO_PI
+    ninf = -inf
     for nb in neighbours:
         r, a = nb.range_m, nb.bearing_rad
-        if 0.0 < r < _INF and -_INF < a < _INF:       # r > 0 and both finite
-            a = fmod(a + _PI, _TWO_PI)                # wrap_angle(a), inlined
+        if r > 0.0 and r < inf and a > ninf and a < inf:   # r > 0 and both finite
+            a = fmod(a + pi, two_pi)                  # wrap_angle(a), inlined
             if a <= 0.0:
-                a += _TWO_PI
-            append((r, a - _PI))
+                a += two_pi
+            append((r, a - pi))
     raw.sort()
     n = len(raw)
     while len(pool) < n:
@@ -99,10 +101,18 @@ def open_beams(prox, pmax: float, body: float, tol: float, pts: list[Pt], cache:
     """Per beam: (alpha, rho, hx, hy, cos alpha, sin alpha) for an obstacle hit (rad, m from the
     rim, hit point in m), None for an open beam (no hit, or a hit within ``tol`` of a visible
     robot's body). ``pts`` are sorted by range: only robots whose range is within the reach of
-    the hit's (plus a margin far above rounding) can be near it, a window found by bisection."""
+    the hit's (plus a margin far above rounding) can be near it, a window found by bisection.
+    The test is (hx - x)^2 + (hy - y)^2 < reach^2 with ``**`` (the C library's pow, which can
+    differ from x * x by an ulp): d2, the sum of the correctly rounded products, decides it when
+    it is more than 1e-12 (relative) away from reach^2 (where the two sums cannot disagree) and
+    is finite (``**`` raises on an overflow); otherwise ``**`` does, as it always did."""
     k = len(prox)
     reach = abs(body + tol)
     reach2 = reach ** 2                            # = (body + tol) ** 2
+    if 1e-280 < reach2 < 1e280:                    # the hit test's sure bounds (below)
+        lo2, hi2 = reach2 * (1.0 - 1e-12), reach2 * (1.0 + 1e-12)
+    else:
+        lo2, hi2 = -1.0, _INF
     trig = beam_table(k, cache)
     out: list = []
     append = out.append
@@ -131,13 +141,19 @@ def open_beams(prox, pmax: float, body: float, tol: float, pts: list[Pt], cache:
                 p = pts[j]
                 if p.r > hi:
                     break
-                if (hx - p.x) ** 2 + (hy - p.y) ** 2 < reach2:
+                dx = hx - p.x
+                dy = hy - p.y
+                d2 = dx * dx + dy * dy
+                if d2 < lo2 or ((d2 <= hi2 or d2 == _INF) and dx ** 2 + dy ** 2 < reach2):
                     robot = True
                     break
             if not robot:
                 for j in range(bisect_left(rs, rh - reach - _PRUNE_M, 0, mid), mid):
                     p = pts[j]
-                    if (hx - p.x) ** 2 + (hy - p.y) ** 2 < reach2:
+                    dx = hx - p.x
+                    dy = hy - p.y
+                    d2 = dx * dx + dy * dy
+                    if d2 < lo2 or ((d2 <= hi2 or d2 == _INF) and dx ** 2 + dy ** 2 < reach2):
                         robot = True
                         break
         append(None if robot else (alpha, rho, hx, hy, ca, sa))
