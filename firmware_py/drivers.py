@@ -35,6 +35,7 @@ _ENC_UNPACK = m.EncoderCount.FMT.unpack
 _HB_UNPACK = m.Heartbeat.FMT.unpack
 _VEL_PACK = m.SetInputVel.FMT.pack
 _RADIO_TX_ID, _TX_CHUNK = m.RadioTx.CAN_ID, m.RADIO_TX_CHUNK
+_RADIO_RX_ID = m.RadioRx.CAN_ID
 assert m.MAX_RADIO_PAYLOAD <= _TX_CHUNK * m.RADIO_MAX_FRAGMENTS
 _RANGE_SCALE, _BEARING_SCALE, _ANONYMOUS_ID = m.RANGE_SCALE, m.BEARING_SCALE, m.ANONYMOUS_ID
 assert m.RabReading.FMT.size == m.ClockTick.FMT.size == m.Proximity.FMT.size == m.GoalReading.FMT.size == 8
@@ -364,6 +365,29 @@ class RadioDriver:
             payload = b"".join(got)
         self.inbox.append((src, payload))
         self.received += 1
+
+    def ingest_run(self, data: bytes, rest) -> tuple[int, tuple | None]:
+        """``ingest_data`` of a RADIO_RX frame's data and of the RADIO_RX frames that follow it
+        in the iterator ``rest`` of (can_id, data) frames, in one loop (a swarm's broadcasts
+        arrive together). A delivery in one fragment (fragment byte: count 1, index 0, any
+        sequence) is queued inline, any other frame goes through ``ingest_data``. Returns the
+        number of malformed frames (the runtime counts them: dropped) and the first frame of
+        ``rest`` that is not a RADIO_RX (None at the end)."""
+        bad = 0
+        inbox = self.inbox
+        rx_id = _RADIO_RX_ID
+        for can_id, data in _chain(((rx_id, data),), rest):
+            if can_id != rx_id:
+                return bad, (can_id, data)
+            if len(data) >= 3 and not data[2] & 0x3F:
+                inbox.append((data[0] | data[1] << 8, bytes(data[3:])))
+                self.received += 1
+            else:
+                try:
+                    self.ingest_data(data)
+                except _Malformed:
+                    bad += 1
+        return bad, None
 
     def take(self) -> list[tuple[int, bytes]]:
         inbox, self.inbox = self.inbox, []

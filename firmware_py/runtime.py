@@ -32,6 +32,7 @@ from .drivers import ClockDriver, GoalDriver, PoseDriver, ProximityDriver, RabDr
 
 _MALFORMED = m.MalformedFrame
 _RAB_ID = m.RabReading.CAN_ID
+_RADIO_RX_ID = m.RadioRx.CAN_ID
 _TICK_DONE_ID, _TICK_DONE_PACK = m.TickDone.CAN_ID, m.TickDone.FMT.pack
 _TELEMETRY_ID, _TELEMETRY_PACK = m.Telemetry.CAN_ID, m.Telemetry.FMT.pack
 HOST_JOIN_TIMEOUT_S = 30.0
@@ -125,10 +126,17 @@ class Runtime:
         """Hand each frame to its driver, in arrival order; malformed ones are counted and dropped."""
         get = self._handlers.get
         rab_run = self.rab.ingest_run
+        rab_id, radio_id = _RAB_ID, _RADIO_RX_ID
         rest = iter(frames)
         for can_id, data in rest:
-            if can_id == _RAB_ID:       # this one and the RAB_READING frames after it, in one call
+            if can_id == rab_id:        # this one and the RAB_READING frames after it, in one call
                 bad, frame = rab_run(data, rest)
+                self.malformed += bad
+                if frame is None:
+                    break
+                can_id, data = frame
+            elif can_id == radio_id:    # the same for a run of RADIO_RX frames
+                bad, frame = self.radio.ingest_run(data, rest)
                 self.malformed += bad
                 if frame is None:
                     break
