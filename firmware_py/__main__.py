@@ -24,6 +24,17 @@ from .runtime import Runtime
 PR_SET_PDEATHSIG = 1
 
 
+def batch_policy() -> bool:
+    """Linux: SCHED_BATCH for this process (no privilege needed): its share of the CPU is as a
+    normal process's, but when it wakes it does not preempt the running one (the launcher
+    starts lockstep robots so). False where the OS has no such policy or refuses it."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
 def die_with_parent(parent_pid: int = 0) -> None:
     """Linux: have the kernel send SIGTERM to this process when its parent (the launcher) dies,
     even by SIGKILL, so a killed launcher never leaves robots behind. The request only covers

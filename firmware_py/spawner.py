@@ -9,7 +9,8 @@ pid, zenoh session and memory, killed by a signal like any other), which runs ex
 shared with its siblings. Nothing here opens a session or starts a thread before forking.
 
 Protocol, one JSON object a line:
-  stdin   {"id": K, "argv": [...firmware arguments...], "log": "path", "nice": 0, "append": false}
+  stdin   {"id": K, "argv": [...firmware arguments...], "log": "path", "nice": 0, "append": false,
+           "batch": false}
                                        start robot K (its output to log, appended to it if asked)
   stdout  {"id": K, "pid": P}          started (or {"id": K, "error": "..."})
           {"id": K, "pid": P, "exit": CODE}   it exited: CODE as subprocess reports it (-N: signal N)
@@ -26,7 +27,7 @@ import signal
 import sys
 
 from . import apps
-from .__main__ import PR_SET_PDEATHSIG, die_with_parent
+from .__main__ import PR_SET_PDEATHSIG, batch_policy, die_with_parent
 from .__main__ import main as firmware_main
 
 PR_SET_NAME = 15
@@ -71,6 +72,8 @@ def _child(req: dict, spawner_pid: int) -> None:
         _prctl(PR_SET_NAME, f"robot{req['id']}".encode())
         if req.get("nice"):
             os.nice(int(req["nice"]))
+        if req.get("batch"):
+            batch_policy()
         sys.argv = ["python -m firmware_py", *req["argv"]]
         code = firmware_main(list(req["argv"]))
     except SystemExit as exc:

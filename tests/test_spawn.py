@@ -48,6 +48,28 @@ def test_a_killed_robot_is_reported_killed_and_its_name_is_robotK(tmp_path, rout
         sp.close()
 
 
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_robots_run_under_the_clocks_scheduling(tmp_path, router, clock):
+    """Lockstep robots: the host's nice and SCHED_BATCH (woken by a bundle, they do not preempt
+    the host); real-time robots: nice 19 below the host, normal policy (tools.launcher.robot_priority)."""
+    from tools.launcher import ROBOT_NICE, robot_priority
+    nice, batch = robot_priority(clock)
+    sp = Spawner()
+    try:
+        proc = sp.spawn(3, ["--robot-id", "3", "--run-id", "x", "--n-robots", "4", "--connect", router],
+                        tmp_path / "r3.log", nice, batch=batch)
+        assert wait_until(lambda: open(f"/proc/{proc.pid}/comm").read().strip() == "robot3", 10)
+        policy, niceness = os.sched_getscheduler(proc.pid), os.getpriority(os.PRIO_PROCESS, proc.pid)
+        if clock == "lockstep":
+            assert (policy, niceness) == (os.SCHED_BATCH, os.getpriority(os.PRIO_PROCESS, 0))
+        else:
+            assert policy == os.SCHED_OTHER and niceness == min(19, os.getpriority(os.PRIO_PROCESS, 0) + ROBOT_NICE)
+        proc.kill()
+        proc.wait(10)
+    finally:
+        sp.close()
+
+
 def test_robots_die_with_the_spawner(tmp_path, router):
     sp = Spawner()
     proc = sp.spawn(1, ["--robot-id", "1", "--run-id", "x", "--n-robots", "2", "--connect", router],

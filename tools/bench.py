@@ -68,7 +68,8 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
     ``rx_bytes`` (default: the size an n-robot tick has when all see each other) and waits for
     all answers; nothing is simulated or computed. The router admits the echo robots with
     credentials and access control exactly as a run's does (unless ``SHOAL_ZENOH_AUTH=off``,
-    as for runs)."""
+    as for runs), and they run under the scheduling policy of a lockstep run's robots
+    (``launcher.robot_priority``)."""
     run_id = "b" + secrets.token_hex(5)
     endpoint = free_tcp_endpoint()
     payload = _bundle_of(rx_bytes if rx_bytes is not None else 11 * (n - 1) + 60)
@@ -77,8 +78,10 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
         joined = set()
         transport = BundleTransport(bus)
         transport.start(n, lambda rid, alive: alive and joined.add(rid))
+        from .launcher import robot_priority
+        batch = ["--batch"] if robot_priority("lockstep")[1] else []        # as a lockstep run's robots
         procs = [subprocess.Popen([sys.executable, "-m", "tools.bench_echo", "--robot-id", str(i),
-                                   "--run-id", run_id, "--connect", endpoint, *_credentials_args(auth, i)])
+                                   "--run-id", run_id, "--connect", endpoint, *_credentials_args(auth, i), *batch])
                  for i in range(n)]
         try:
             if not _wait(lambda: len(joined) == n, 120):

@@ -19,6 +19,7 @@ from bus.zenoh_bus import lease_ms_for
 from bus.frames import pack
 from bus.robot_link import END_OF_RUN_BUNDLE
 from bus.zenoh_auth import Credentials
+from firmware_py.__main__ import batch_policy
 
 TX = pack([m.encode(m.SetInputVel(0.0, 0.0), 1), m.encode(m.SetInputVel(0.0, 0.0), 2),
            m.encode(m.RadioTx(b"\0\0\0\0")), m.encode(m.TickDone(0, 0, 0))])
@@ -30,7 +31,10 @@ def main() -> int:
     p.add_argument("--run-id", required=True)
     p.add_argument("--connect", required=True)
     p.add_argument("--credentials", metavar="FILE", help="the robot's zenoh credentials file")
+    p.add_argument("--batch", action="store_true", help="SCHED_BATCH, as the launcher's lockstep robots")
     a = p.parse_args()
+    if a.batch:
+        batch_policy()
     stop = []
     auth = Credentials.load(a.credentials) if a.credentials else None
     with open_bus("zenoh", a.run_id, mode="client", endpoint=a.connect, auth=auth,

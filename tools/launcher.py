@@ -172,13 +172,21 @@ ROBOT_NICE = 19     # real time: robots run at the lowest normal priority, below
                     # busy machine must not starve them into deadline misses.
 
 
+def robot_priority(clock: str) -> tuple[int, bool]:
+    """(nice, batch) of the robot processes: real time, ROBOT_NICE; lockstep, the host's nice and
+    SCHED_BATCH (same share of the CPU, but a robot woken by its bundle does not preempt the
+    host, which is still publishing the other robots' bundles: polygon +11-16 % robot-ticks/s,
+    medians of 11 alternated runs, docs/benchmarks.md; the floor's echo robots get the same)."""
+    return (ROBOT_NICE, False) if clock == "realtime" else (0, True)
+
+
 def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path, spawner: Spawner,
                  external: frozenset[int] = frozenset(), auth: zenoh_auth.RunAuth | None = None) -> list[RobotProcess]:
     """Fork every robot not in ``external`` from the spawner, each running what
     ``firmware_command`` would run (with its credentials file from ``auth``), its output in
     ``log_dir/robot_K.log``."""
     log_dir.mkdir(parents=True, exist_ok=True)
-    nice = ROBOT_NICE if sc.run.clock == "realtime" else 0
+    nice, batch = robot_priority(sc.run.clock)
     robots = []
     for i in range(sc.run.robots):
         if i in external:
@@ -186,7 +194,7 @@ def spawn_robots(sc: Scenario, run_id: str, endpoint: str, log_dir: Path, spawne
         path = log_dir / f"robot_{i}.log"
         cred = auth.path(i) if auth is not None else None
         argv = firmware_command(sc, i, run_id, endpoint, managed=False, credentials=cred)[3:]   # after "python -m firmware_py"
-        robots.append(RobotProcess(i, spawner.spawn(i, argv, path, nice), path, credentials=cred))
+        robots.append(RobotProcess(i, spawner.spawn(i, argv, path, nice, batch=batch), path, credentials=cred))
     return robots
 
 
@@ -201,7 +209,7 @@ class Supervisor:
         self.auth = auth
         self.robots = robots
         self.current: dict[int, RobotProcess] = {r.robot_id: r for r in robots}
-        self.nice = ROBOT_NICE if sc.run.clock == "realtime" else 0
+        self.nice, self.batch = robot_priority(sc.run.clock)
 
     def managed(self, rid: int) -> bool:
         return rid in self.current
@@ -222,7 +230,8 @@ class Supervisor:
         argv = firmware_command(self.sc, rid, self.run_id, self.endpoint, managed=False, credentials=cred)[3:]
         with open(old.log_path, "a") as f:
             f.write(f"--- robot {rid}: a new process ---\n")
-        r = RobotProcess(rid, self.spawner.spawn(rid, argv, old.log_path, self.nice, append=True), old.log_path,
+        r = RobotProcess(rid, self.spawner.spawn(rid, argv, old.log_path, self.nice, append=True,
+                                                  batch=self.batch), old.log_path,
                          credentials=cred)
         self.robots.append(r)
         self.current[rid] = r

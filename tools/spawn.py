@@ -98,13 +98,14 @@ class Spawner:
                 waiter[0].set()
 
     def spawn(self, robot_id: int, argv: list[str], log: Path, nice: int = 0,
-              timeout_s: float = 30.0, append: bool = False) -> ForkedProcess:
+              timeout_s: float = 30.0, append: bool = False, batch: bool = False) -> ForkedProcess:
         """Start robot ``robot_id`` running ``python -m firmware_py ARGV``, its output to ``log``
-        (after what ``log`` holds, with ``append``)."""
+        (after what ``log`` holds, with ``append``), at ``nice``, under SCHED_BATCH with ``batch``."""
         waiter = [threading.Event(), None]
         with self._lock:
             self._started[robot_id] = waiter
-        req = {"id": robot_id, "argv": list(argv), "log": str(log), "nice": int(nice), "append": bool(append)}
+        req = {"id": robot_id, "argv": list(argv), "log": str(log), "nice": int(nice), "append": bool(append),
+               "batch": bool(batch)}
         try:
             self.proc.stdin.write((json.dumps(req) + "\n").encode())
             self.proc.stdin.flush()
