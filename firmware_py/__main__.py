@@ -192,5 +192,17 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def exit_now(code: int) -> None:
+    """Leave the process with ``code`` once the firmware has closed its bus, without the
+    interpreter's finalisation: there a zenoh thread that calls into Python (a liveliness or
+    sample callback) finds the interpreter going and CPython ends that thread with
+    pthread_exit, whose unwinding through zenoh's Rust frames aborts the process ("FATAL:
+    exception not rethrown", exit -6; seen in test_runtime's host-closes case). The forked
+    robots of the spawner leave the same way."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())
