@@ -17,6 +17,12 @@ assert _HDR.size == 3
 Frame = tuple[int, bytes]
 
 
+def frame_header(can_id: int, dlc: int) -> bytes:
+    """The 3 bytes ``pack`` puts before a frame's ``dlc`` bytes of data (for encoders that write
+    a device's frames straight from the catalogue's layouts)."""
+    return _HDR_PACK(can_id, dlc)
+
+
 def pack(frames: list[Frame]) -> bytes:
     parts = []
     append = parts.append

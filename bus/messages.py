@@ -387,6 +387,7 @@ class RadioRx(Message):
     """One fragment of a payload the radio module received from robot ``src``: u16 source,
     fragment byte, then up to 5 payload bytes."""
     CAN_ID = 0x181
+    HEAD = struct.Struct("<HB")          # source, fragment byte; the payload follows
     src: int = 0
     payload: bytes = b""
     frag: int = 0
@@ -394,13 +395,13 @@ class RadioRx(Message):
     def encode(self) -> bytes:
         if len(self.payload) > RADIO_RX_CHUNK:
             raise ValueError(f"radio fragment of {len(self.payload)} bytes exceeds {RADIO_RX_CHUNK}")
-        return struct.pack("<HB", self.src, self.frag) + bytes(self.payload)
+        return self.HEAD.pack(self.src, self.frag) + bytes(self.payload)
 
     @classmethod
     def decode(cls, data: bytes):
         if len(data) < 3:
             raise MalformedFrame(f"RadioRx: {len(data)} bytes, expected at least 3")
-        src, frag = struct.unpack_from("<HB", data)
+        src, frag = cls.HEAD.unpack_from(data)
         return cls(src, bytes(data[3:]), frag)
 
 

@@ -12,12 +12,11 @@ so a hundred robots seeing each other cost no Python loop per reading.
 from __future__ import annotations
 
 import math
-import struct
 
 import numpy as np
 
 from bus import messages as m
-from bus.frames import pack, unpack
+from bus.frames import frame_header, pack, unpack
 
 from ._kernels import encode_rab_frames, encode_status_frames
 
@@ -29,12 +28,33 @@ HEARTBEAT_PERIOD_S = 0.1      # ODrive's cyclic heartbeat
 TWO_PI = 2.0 * math.pi
 
 
-_RX_HDR = {k: struct.pack("<HB", m.RadioRx.CAN_ID, 3 + k) for k in range(m.RADIO_RX_CHUNK + 1)}   # by chunk length
-_RX_SRC_FRAG = struct.Struct("<HB").pack
+_RX_HDR = {k: frame_header(m.RadioRx.CAN_ID, m.RadioRx.HEAD.size + k) for k in range(m.RADIO_RX_CHUNK + 1)}  # by chunk
+_RX_SRC_FRAG = m.RadioRx.HEAD.pack
+_GOAL_HDR, _GOAL_PACK = frame_header(m.GoalReading.CAN_ID, m.GoalReading.FMT.size), m.GoalReading.FMT.pack
+_NO_GOAL_FRAME = pack([m.encode(m.GoalReading(0, 0, 0, 0))])   # a beacon receiver that sees no goal
+
+
+def encode_goal_all(ranges_m: np.ndarray, bearings_rad: np.ndarray, seen: np.ndarray) -> list[bytes]:
+    """Every robot's GOAL_READING frames: ranges, bearings, seen (N, G), goal g of robot i
+    reported when seen[i, g], in goal order (index k of the count seen, beacon g); one frame
+    with count 0 for a robot that sees none. Byte for byte ``pack`` of ``m.GoalReading.from_si``
+    (its quantisation, round half to even then clipped, for all at once; a test compares)."""
+    r_mm = np.clip(np.rint(ranges_m * m.RANGE_SCALE), 0, 0xFFFF).astype(np.int64).tolist()
+    b_q = np.clip(np.rint(bearings_rad * m.BEARING_SCALE), -32767, 32767).astype(np.int64).tolist()
+    hdr, fmt = _GOAL_HDR, _GOAL_PACK
+    out = []
+    for i, row in enumerate(seen.tolist()):
+        idx = [g for g, s in enumerate(row) if s]
+        if not idx:
+            out.append(_NO_GOAL_FRAME)
+            continue
+        ri, bi, k_seen = r_mm[i], b_q[i], len(idx)
+        out.append(b"".join([hdr + fmt(ri[g], bi[g], k, k_seen, g) for k, g in enumerate(idx)]))
+    return out
 
 
 def encode_radio_rx(src: int, payload: bytes, seq: int) -> bytes:
-    """A received radio packet as the radio module hands it to robot ``dst``: its RADIO_RX frames
+    """A received radio packet as the radio module hands it to a robot: its RADIO_RX frames
     (``m.fragments`` of RADIO_RX_CHUNK bytes with sequence number seq, each ``m.RadioRx(src,
     part, frag)``), bundled, byte for byte as ``pack`` of the catalogue's encoder (a test
     compares) without a message object per fragment."""
@@ -174,8 +194,10 @@ class MotorBoard:
         return data, _STATUS_SIZE[bool(heartbeat)]
 
     def set_input_vel(self, i: int, node: int, input_vel_rev_s: float, t_s: float) -> None:
-        """A Set_Input_Vel frame's velocity field (``apply``'s, and the simulator's fast path's):
-        a dead controller hears nothing and idles; outside velocity control or not finite, refused."""
+        """A Set_Input_Vel frame's velocity field (``apply``'s): a dead controller hears nothing
+        and idles; outside velocity control or not finite, refused. The simulator's fast path
+        (hostsim/_kernels.c ``apply_plain``) applies the same rules to a live controller in C;
+        tests/test_sim.py holds the two to the same effects."""
         w = node - m.ODRIVE_NODE_LEFT
         if self.dead[i, w]:
             self.motors.set_axis_state(i, w, m.AXIS_STATE_IDLE, t_s)     # unpowered: it hears nothing

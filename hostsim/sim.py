@@ -9,7 +9,6 @@ seed and the robot id, so a lockstep run is bit-identical for the same seed.
 from __future__ import annotations
 
 import math
-import struct
 from operator import itemgetter
 
 from dataclasses import dataclass
@@ -22,8 +21,8 @@ from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
 from ._kernels import apply_plain
 from .faults import FaultPlan
-from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_proximity_all, encode_radio_rx, encode_rab,
-                      encode_rab_all)
+from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_goal_all, encode_proximity_all,
+                      encode_radio_rx, encode_rab, encode_rab_all)
 from .kinematics import diff_drive_steps, integrate_diff_drive
 from .motors import WheelMotors
 from .radio import RadioChannel
@@ -42,9 +41,6 @@ _first = itemgetter(0)
 _PLAIN_IDS = (m.odrive_id(m.ODRIVE_NODE_LEFT, m.SetInputVel.CMD), m.odrive_id(m.ODRIVE_NODE_RIGHT, m.SetInputVel.CMD),
               m.RadioTx.CAN_ID, m.Telemetry.CAN_ID, m.TickDone.CAN_ID, m.CONTROL_MODE_VELOCITY)
 assert m.SetInputVel.FMT.size == m.Telemetry.FMT.size == m.TickDone.FMT.size == 8
-_NO_GOAL_FRAME = pack([m.encode(m.GoalReading(0, 0, 0, 0))])   # a beacon receiver that sees no goal
-_GOAL_HDR = struct.pack("<HB", m.GoalReading.CAN_ID, m.GoalReading.FMT.size)  # bus.frames' frame header
-_GOAL_PACK = m.GoalReading.FMT.pack
 
 
 def robot_rngs(seed: int, n: int, stream: int) -> list[np.random.Generator]:
@@ -215,7 +211,7 @@ class Simulator:
 
     def _goal_frames_all(self) -> list[bytes]:
         """Each robot's beacon receiver: every goal within goal_range_m, as range and bearing
-        (GOAL_READING frames; one with count 0 when none is in range). The geometry of all
+        (``devices.encode_goal_all``: GOAL_READING frames). The geometry of all
         robots at once, element by element the arithmetic of one robot's (a test compares)."""
         gp = self.goal_positions()
         poses = self.poses
@@ -224,20 +220,7 @@ class Simulator:
         r = np.hypot(dx, dy)
         b = np.arctan2(dy, dx) - poses[:, 2:3]
         b = np.arctan2(np.sin(b), np.cos(b))
-        seen = r <= self.goal_range_m
-        # GoalReading.from_si's quantisation (round half to even, then clipped), for all at once
-        r_mm = np.clip(np.rint(r * m.RANGE_SCALE), 0, 0xFFFF).astype(np.int64).tolist()
-        b_q = np.clip(np.rint(b * m.BEARING_SCALE), -32767, 32767).astype(np.int64).tolist()
-        none, hdr, fmt = _NO_GOAL_FRAME, _GOAL_HDR, _GOAL_PACK
-        out = []
-        for i, row in enumerate(seen.tolist()):
-            idx = [g for g, s in enumerate(row) if s]
-            if not idx:
-                out.append(none)
-                continue
-            ri, bi, k_seen = r_mm[i], b_q[i], len(idx)
-            out.append(b"".join([hdr + fmt(ri[g], bi[g], k, k_seen, g) for k, g in enumerate(idx)]))
-        return out
+        return encode_goal_all(r, b, r <= self.goal_range_m)
 
     def _pose_frames(self, i: int) -> bytes:
         """Robot i's localisation reading: the true pose plus Gaussian noise."""
