@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 from .angles import PI as _PI, TWO_PI as _TWO_PI, wrap_angle
-from .sensing import Pt
+from .sensing import Pt, sure_bounds
 
 _FOUR_PI = 4.0 * math.pi
 _INF = math.inf
@@ -162,10 +162,8 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
     be candidates). The group, a connected component, does not depend on the order of the
     search. ``q.s``: in the sector and not reached yet. Each cell's list holds the robots of the
     cell and of its two neighbours along y (a strip of three), so a reached robot looks at three
-    lists for the 3 x 3 cells around it. The link test's squares are ``**`` (the C library's
-    pow, which can differ from x * x by an ulp): d2, the sum of the correctly rounded products,
-    decides it when it is more than 1e-12 (relative) away from gr^2 (the two sums cannot
-    disagree there) and finite (``**`` raises on an overflow); otherwise ``**`` does."""
+    lists for the 3 x 3 cells around it. The link test is (x_p - x_q) ** 2 + (y_p - y_q) ** 2 <
+    gr^2, decided as control.sensing.sure_bounds says."""
     group = []
     rest = []
     for p in pts:
@@ -189,10 +187,7 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
             need += inside
     if need and n_du:                                   # n_du > 0: the range is > 0
         gr2 = gr * gr
-        if 1e-280 < gr2 < 1e280:                        # the link test's sure bounds (the docstring)
-            lo2, hi2 = gr2 * (1.0 - 1e-12), gr2 * (1.0 + 1e-12)
-        else:
-            lo2, hi2 = -1.0, _INF
+        lo2, hi2 = sure_bounds(gr2)                     # the link test's (the docstring)
         inv = 1.0 / (gr * _CELL_MARGIN)                 # cells per metre
         floor = math.floor
         r_max = pts[-1].r                               # sorted: |x|, |y| <= r <= r_max

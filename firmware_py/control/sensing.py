@@ -89,6 +89,18 @@ def first_goal(obs) -> tuple[float, float] | None:
     return r, a
 
 
+def sure_bounds(limit2: float) -> tuple[float, float]:
+    """(lo2, hi2) around a squared distance limit, for tests written ``dx ** 2 + dy ** 2 <
+    limit2``: ``**`` is the C library's pow, which can differ from x * x by an ulp, so the cheap
+    d2 = dx * dx + dy * dy (correctly rounded products) decides only where the two sums cannot
+    disagree: d2 < lo2 is a pass, d2 > hi2 (and finite: ``**`` raises on an overflow) a fail;
+    in between the ``**`` form decides, as it always did. 1e-12 relative, far above the few
+    ulps the sums can differ by; outside 1e-280..1e280 ``**`` always decides."""
+    if 1e-280 < limit2 < 1e280:
+        return limit2 * (1.0 - 1e-12), limit2 * (1.0 + 1e-12)
+    return -1.0, _INF
+
+
 def beam_table(k: int, cache: dict) -> list[tuple[float, float, float]]:
     """(alpha, cos alpha, sin alpha) of each of K beams, alpha = 2 pi b / K (kept in ``cache``)."""
     trig = cache.get(k)
@@ -102,17 +114,11 @@ def open_beams(prox, pmax: float, body: float, tol: float, pts: list[Pt], cache:
     rim, hit point in m), None for an open beam (no hit, or a hit within ``tol`` of a visible
     robot's body). ``pts`` are sorted by range: only robots whose range is within the reach of
     the hit's (plus a margin far above rounding) can be near it, a window found by bisection.
-    The test is (hx - x)^2 + (hy - y)^2 < reach^2 with ``**`` (the C library's pow, which can
-    differ from x * x by an ulp): d2, the sum of the correctly rounded products, decides it when
-    it is more than 1e-12 (relative) away from reach^2 (where the two sums cannot disagree) and
-    is finite (``**`` raises on an overflow); otherwise ``**`` does, as it always did."""
+    The test is (hx - x) ** 2 + (hy - y) ** 2 < reach^2, decided as ``sure_bounds`` says."""
     k = len(prox)
     reach = abs(body + tol)
     reach2 = reach ** 2                            # = (body + tol) ** 2
-    if 1e-280 < reach2 < 1e280:                    # the hit test's sure bounds (below)
-        lo2, hi2 = reach2 * (1.0 - 1e-12), reach2 * (1.0 + 1e-12)
-    else:
-        lo2, hi2 = -1.0, _INF
+    lo2, hi2 = sure_bounds(reach2)
     trig = beam_table(k, cache)
     out: list = []
     append = out.append
