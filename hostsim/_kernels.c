@@ -12,6 +12,10 @@
  * encode_rab_frames and encode_status_frames write the range-and-bearing and the motor
  * controllers' frames of every robot (numpy's record arrays paid
  * a call per field per tick; the frame layout is the catalogue's, byte for byte).
+ * rab_pairs reads every robot's range-and-bearing board; radio_direct puts a tick's clean radio
+ * broadcasts in the receivers' inboxes; apply_plain applies a robot's usual answer to its motor
+ * controllers (the Python it replaced stays the reference: tests/test_sensors.py,
+ * tests/test_radio.py, tests/test_sim.py).
  *
  * Arrays arrive as C-contiguous buffers (float64, or bool as one byte); their sizes are checked
  * against the dimensions passed alongside.
