@@ -44,3 +44,11 @@ def test_a_realtime_run_at_another_robot_count_gets_a_start_at_the_scenarios_den
     assert xy.shape == (200, 2)
     d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) + np.eye(200) * 1e9
     assert d.min() >= sc.start.min_separation_m - 1e-9 and sc.start.min_separation_m >= 0.5
+
+
+def test_the_free_host_replays_a_scenarios_bundles_to_its_own_robot_processes():
+    """Every robot (the real firmware, forked as the launcher forks it) answers every replayed
+    tick, or free_host_ticks_per_s raises."""
+    from tools.bench import free_host_ticks_per_s
+    figure, n = free_host_ticks_per_s("polygon", 2.0, "run.robots=3")
+    assert n == 3 and figure > 0

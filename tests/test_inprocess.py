@@ -20,3 +20,18 @@ def test_processes_over_zenoh_reproduce_the_in_process_lockstep(run, name, robot
 def test_the_in_process_runner_is_lockstep_only():
     with pytest.raises(ValueError, match="lockstep"):
         run_inprocess(load_scenario("polygon", [], {"run.clock": "realtime"}))
+
+
+def test_recorded_bundles_are_each_ticks_bundles_in_robot_order():
+    """tools.inprocess.record_bundles (what bench's free host replays): one list per tick, every
+    robot's bundle in id order, each closed by that tick's CLOCK_TICK."""
+    from bus import messages as m
+    from bus.frames import unpack
+    from tools.inprocess import record_bundles
+    ticks = record_bundles(load_scenario("polygon", ["run.robots=4"], {"run.duration_s": 1.0}))
+    assert len(ticks) == 10
+    for k, bundles in enumerate(ticks):
+        assert [rid for rid, _ in bundles] == [0, 1, 2, 3]
+        for _rid, bundle in bundles:
+            _node, last = m.decode(*unpack(bundle)[-1])
+            assert isinstance(last, m.ClockTick) and last.tick == k

@@ -6,7 +6,10 @@ Sections (each prints its figures as it goes; ``--json`` prints them all as one 
     same N: N echo processes (tools.bench_echo, the firmware's own BundleLink) answering a host
     that sends each a bundle of the size the scenario's ticks had (BundleTransport, the same
     zenoh configuration) and waits for all answers. The ratio shoal/floor holds on a noisy
-    machine where absolute figures do not.
+    machine where absolute figures do not. Then the *free host*: the scenario's own robot
+    processes, the real firmware, under a host that replays the run's recorded bundles and
+    simulates nothing (``free_host_ticks_per_s``): the most shoal/floor could be with a
+    simulator that cost nothing.
   * realtime - fish-unification (120 robots) in real time: did the host keep the wall clock
     (lag, slips, robot overruns: metrics.json's "realtime").
   * quality - real time against lockstep on the same scenario and seed: collisions, closest
@@ -106,6 +109,51 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
                     p.kill()
 
 
+def free_host_ticks_per_s(name: str, duration_s: float, *sets: str) -> tuple[float, int]:
+    """Robot-ticks/s of built-in scenario ``name``'s own robot processes (forked and scheduled as
+    the launcher does, the real firmware) under a host that costs nothing: the host replays the
+    rx bundles the scenario's lockstep really produces (``tools.inprocess.record_bundles``, the
+    same seed: each robot computes exactly what it computes in a run) over the run's zenoh
+    configuration and waits for every answer each tick, simulating nothing. Between the floor
+    (robots that compute nothing) and shoal: shoal/floor can never exceed this/floor, whatever the
+    simulator costs. Timed as the floor is (after 5 warm-up ticks); returns (figure, N)."""
+    from .inprocess import record_bundles
+    from .launcher import reap, spawn_robots, start_spawner
+    from .scenario import load_scenario
+    sc = load_scenario(name, list(sets), {"run.duration_s": duration_s})
+    ticks = record_bundles(sc)
+    n = sc.run.robots
+    run_id = "f" + secrets.token_hex(5)
+    endpoint = free_tcp_endpoint()
+    with tempfile.TemporaryDirectory() as d, _run_auth(run_id, n) as auth, \
+            ZenohBus(run_id, mode="router", endpoint=endpoint, auth=auth, lease_ms=lease_ms_for("lockstep")) as bus:
+        bus.declare_token(topics.HOST_ALIVE)
+        joined = set()
+        transport = BundleTransport(bus)
+        transport.start(n, lambda rid, alive: alive and joined.add(rid))
+        spawner = start_spawner(sc)
+        robots = []
+        try:
+            robots = spawn_robots(sc, run_id, endpoint, Path(d) / "logs", spawner, frozenset(), auth)
+            if not _wait(lambda: len(joined) == n, 120):
+                raise RuntimeError(f"only {len(joined)} of {n} robots joined")
+            t0, timed = time.perf_counter(), 0
+            for k, bundles in enumerate(ticks):
+                if k == 5:
+                    t0, timed = time.perf_counter(), 0       # 5 warm-up ticks, as the floor's
+                for rid, bundle in bundles:
+                    transport.send(rid, bundle)
+                for _ in bundles:
+                    if transport.recv(5.0) is None:
+                        raise RuntimeError(f"a robot of {name} did not answer tick {k} within 5 s")
+                timed += len(bundles)
+            return timed / (time.perf_counter() - t0), n
+        finally:
+            transport.end_of_run()
+            reap(robots)
+            spawner.close()
+
+
 def _run_auth(run_id: str, n: int):
     """The run's credentials as the launcher makes them (a context manager; None when runs are open)."""
     import contextlib
@@ -131,25 +179,30 @@ def lockstep_section(cases=LOCKSTEP_CASES, floor_ticks: int = 200, repeats: int 
     of the means of runs made side by side, and the spread of each is printed."""
     say("lockstep: real scenarios against the bare zenoh floor at the same N (robot-ticks/s; "
         f"mean of {repeats} interleaved runs each, min-max)")
-    say(f"  {'scenario':<18} {'N':>4}  {'shoal':>15}  {'x real':>6}  {'floor':>15}  {'shoal/floor':>11}")
+    say(f"  {'scenario':<18} {'N':>4}  {'shoal':>15}  {'x real':>6}  {'floor':>15}  {'shoal/floor':>11}"
+        f"  {'free host':>15}  {'free/floor':>10}")
     rows = []
     for name, duration in cases:
-        runs, floors = [], []
+        runs, floors, free = [], [], []
         for _ in range(repeats):
             m = run_builtin(name, duration_s=duration)
             runs.append(m)
             rx = m["transport"]["bytes_out"] // max(1, m["transport"]["bundles_out"])
             floors.append(floor_ticks_per_s(m["robots"], floor_ticks, rx))
+            free.append(free_host_ticks_per_s(name, duration)[0])
         shoal = [r["robot_ticks_per_s"] for r in runs]
         n, mean_s, mean_f = runs[0]["robots"], statistics.fmean(shoal), statistics.fmean(floors)
+        mean_free = statistics.fmean(free)
         misses = sum(r["deadline_misses"] for r in runs)
         row = {"scenario": name, "robots": n, "shoal": mean_s, "shoal_runs": shoal,
                "realtime_factor": statistics.fmean(r["realtime_factor"] for r in runs),
                "floor": mean_f, "floor_runs": floors, "ratio": mean_s / mean_f, "rx_bundle_bytes": rx,
+               "free_host": mean_free, "free_host_runs": free, "free_host_ratio": mean_free / mean_f,
                "deadline_misses": misses, "same_trajectory": len({r["trajectory_sha256"] for r in runs}) == 1}
         rows.append(row)
         say(f"  {name:<18} {n:>4}  {mean_s:>5.0f} ({min(shoal):.0f}-{max(shoal):.0f})  {row['realtime_factor']:>5.1f}x  "
-            f"{mean_f:>5.0f} ({min(floors):.0f}-{max(floors):.0f})  {row['ratio']:>11.2f}"
+            f"{mean_f:>5.0f} ({min(floors):.0f}-{max(floors):.0f})  {row['ratio']:>11.2f}  "
+            f"{mean_free:>5.0f} ({min(free):.0f}-{max(free):.0f})  {row['free_host_ratio']:>10.2f}"
             + (f"  ({misses} deadline misses)" if misses else "")
             + ("" if row["same_trajectory"] else "  (TRAJECTORIES DIFFER)"))
     return rows

@@ -97,6 +97,38 @@ def run_inprocess(sc: Scenario, on_tick: Callable | None = None) -> tuple[HostRe
     return result, sim, transport
 
 
+class RecordingTransport(DirectTransport):
+    """DirectTransport that also keeps every bundle the host sends, in order, per tick."""
+
+    def __init__(self, runtimes: list[Runtime]) -> None:
+        super().__init__(runtimes)
+        self.sent: list[tuple[int, bytes]] = []
+
+    def send(self, rid: int, bundle: bytes) -> None:
+        self.sent.append((rid, bundle))
+        super().send(rid, bundle)
+
+
+def record_bundles(sc: Scenario) -> list[list[tuple[int, bytes]]]:
+    """Every tick's rx bundles of ``sc``'s lockstep run, in the order the host sent them (robot
+    ids ascending): what each robot's firmware receives in the multi-process run of the same
+    scenario and seed, bit for bit (the two runs' trajectories are the same; a test checks)."""
+    if sc.run.clock != "lockstep":
+        raise ValueError("bundles are recorded from a lockstep run")
+    sim = build_simulator(sc)
+    sim.set_telemetry(len(telemetry_names(sc)))
+    transport = RecordingTransport([make_runtime(sc, i) for i in range(sc.run.robots)])
+    ticks: list[list[tuple[int, bytes]]] = []
+
+    def cut(tick: int, _sim) -> None:          # on_tick: this tick's bundles are all out
+        ticks.append(transport.sent)
+        transport.sent = []
+    host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
+                clock="lockstep", deadline_s=sc.run.deadline_s, join_timeout_s=1.0, on_tick=cut)
+    host.run()
+    return ticks
+
+
 class StopRun(Exception):
     """Raised by an ``on_tick`` observer to end an in-process run at that tick."""
 
