@@ -358,6 +358,35 @@ class Node:
                 "queued": len(self.txq), "delay_s": self.delay.as_dict()}
 
 
+DEPARTED_KEPT = 32     # nodes that left a channel reported one by one; the older ones only summed
+
+
+class _Departed:
+    """The nodes that left a channel longer ago than its last DEPARTED_KEPT, summed: their
+    counters and one merged delay histogram (bounded: its bins are geometric)."""
+    __slots__ = ("nodes", "enqueued", "sent", "dropped", "discarded", "received", "rx_dropped", "delay")
+
+    def __init__(self) -> None:
+        self.nodes = self.enqueued = self.sent = self.dropped = 0
+        self.discarded = self.received = self.rx_dropped = 0
+        self.delay = DelayHistogram()
+
+    def fold(self, node: "Node") -> None:
+        self.nodes += 1
+        self.enqueued += node.enqueued
+        self.sent += node.sent
+        self.dropped += node.dropped
+        self.discarded += node.discarded
+        self.received += node.received
+        self.rx_dropped += node.rx_dropped
+        self.delay = DelayHistogram.merged((self.delay, node.delay))
+
+    def stats(self) -> dict:
+        return {"nodes": self.nodes, "enqueued": self.enqueued, "sent": self.sent, "dropped": self.dropped,
+                "discarded": self.discarded, "received": self.received, "rx_dropped": self.rx_dropped,
+                "delay_s": self.delay.as_dict()}
+
+
 class Channel:
     """One emulated bus. ``clock``: ``"wall"`` or ``"emulated"`` (see the module's docstring)."""
 
@@ -372,7 +401,8 @@ class Channel:
         self.enow = 0.0                     # emulated: the latest instant the channel reached
         self.nodes: list[Node] = []
         self.nodes_version = object()           # replaced at every change of membership
-        self.departed: list[Node] = []
+        self.departed: list[Node] = []          # the latest DEPARTED_KEPT nodes that left, each by name
+        self.folded = _Departed()               # older ones, summed: a hub that runs for days stays bounded
         self.current: Pending | None = None
         self.bus_free = 0.0
         self.timer = None
@@ -424,6 +454,7 @@ class Channel:
             n.first_drop = None
             n.delay = DelayHistogram()
         self.departed.clear()
+        self.folded = _Departed()
 
     @property
     def exact(self) -> bool:
@@ -640,6 +671,8 @@ class Channel:
             node.txq.clear()
             node.connected = False
             self.departed.append(node)
+            if len(self.departed) > DEPARTED_KEPT:
+                self.folded.fold(self.departed.pop(0))
 
     def queues_empty(self) -> bool:
         for n in self.nodes:
@@ -662,13 +695,14 @@ class Channel:
         out = {
             "bitrate": self.bitrate, "clock": self.clock, "elapsed_s": elapsed, "frames": self.frames,
             "bits": self.bits, "busy_s": busy, "load": min(1.0, busy / elapsed),
-            "delay_s": DelayHistogram.merged(n.delay for n in everyone).as_dict(),
-            "dropped": sum(n["dropped"] for n in nodes.values()),
+            "delay_s": DelayHistogram.merged([self.folded.delay] + [n.delay for n in everyone]).as_dict(),
+            "dropped": self.folded.dropped + sum(n["dropped"] for n in nodes.values()),
             "drops": {k: v["dropped"] for k, v in nodes.items() if v["dropped"]},
             "queued": sum(len(n.txq) for n in self.nodes) + (self.current is not None),
             "frames_by_id": {id_key(k & 0xFFFFFFFF, k >> 32): v for k, v in sorted(
                 self.by_id.items(), key=lambda kv: id_key(kv[0] & 0xFFFFFFFF, kv[0] >> 32))},
             "nodes": nodes,
+            "departed_folded": self.folded.stats(),
         }
         if not self.emulated:
             out["late_s"] = self.late.as_dict()

@@ -381,3 +381,33 @@ def test_tx_queue_overflow_is_counted_not_raised(hub):
     json.dumps(s)                                     # JSON-safe
     assert s["channels"]["tiny"]["drops"] == {"burst": 36} and ep.dropped == 36
     assert s["channels"]["tiny"]["queued"] == 64
+
+
+def test_nodes_that_left_long_ago_are_summed_not_kept():
+    """A hub that outlives many connections (a bench left running, a chaos run's reboots) keeps
+    the latest DEPARTED_KEPT departed nodes by name and only sums the older ones: its statistics
+    stay bounded and lose no count."""
+    from bus.can_model import DEPARTED_KEPT
+    hub = CanHub()
+    hub.add_channel("churn")
+    hub.start()
+    try:
+        sink = hub.attach("churn", "sink")
+        k = DEPARTED_KEPT + 40
+        for i in range(k):
+            ep = hub.attach("churn", f"n{i}")
+            ep.send_many([(0x100 + i, bytes(2))] * (1 + i % 3))
+            assert wait_until(lambda: hub.stats("churn")["queued"] == 0, 5)
+            ep.close()
+        st = hub.stats("churn")
+        json.dumps(st)
+        gone = [name for name, n in st["nodes"].items() if not n["connected"]]
+        assert len(gone) == DEPARTED_KEPT and gone[-1] == f"n{k - 1}" and f"n{k - DEPARTED_KEPT}" in gone
+        folded = st["departed_folded"]
+        assert folded["nodes"] == k - DEPARTED_KEPT
+        sent = sum(1 + i % 3 for i in range(k))
+        assert folded["sent"] + sum(n["sent"] for n in st["nodes"].values()) == sent == st["frames"]
+        assert st["delay_s"]["n"] == sent
+        assert st["nodes"]["sink"]["received"] == sent
+    finally:
+        hub.stop()
