@@ -653,6 +653,82 @@ done:
     return result;
 }
 
+/* first_touch_robots(xs, ys, travel, m, n, r, touch, arena, lo_x, lo_y, hi_x, hi_y) -> row
+ * hostsim.world.World.first_touch's arena walls and robot pairs over m substeps (rows) of n
+ * robots' free-path positions xs, ys (m, n) float64, travel (n,) float64: the first row at which
+ * a robot is within r + touch of the arena (when arena: x < lo_x, x > hi_x, y < lo_y or
+ * y > hi_y, the bounds already moved in by r + touch), or a pair's gap
+ * sqrt(ux*ux + uy*uy) - 2r is below touch; m if none. The pairs looked at are those of row 0
+ * with dx*dx + dy*dy < reach*reach, reach = 2r + touch + travel_i + travel_j (i < j): the
+ * others cannot touch within the travel bound. The operations of the numpy formulation
+ * (_first_pair_touch), element by element; the first row found is the same. */
+static PyObject *first_touch_robots(PyObject *self, PyObject *args)
+{
+    Py_buffer xb, yb, tb;
+    Py_ssize_t m, n;
+    double r, touch, lo_x, lo_y, hi_x, hi_y;
+    int arena;
+    if (!PyArg_ParseTuple(args, "y*y*y*nnddpdddd", &xb, &yb, &tb, &m, &n, &r, &touch, &arena,
+                          &lo_x, &lo_y, &hi_x, &hi_y))
+        return NULL;
+    PyObject *result = NULL;
+    Py_ssize_t *pi = NULL, *pj = NULL;
+    if (check_len(&xb, m * n, 8, "xs") || check_len(&yb, m * n, 8, "ys") || check_len(&tb, n, 8, "travel"))
+        goto done;
+    const double *x = (const double *)xb.buf, *y = (const double *)yb.buf, *tr = (const double *)tb.buf;
+    Py_ssize_t first = m;
+    if (arena) {
+        for (Py_ssize_t t = 0; t < m && first == m; t++)
+            for (Py_ssize_t i = 0; i < n; i++) {
+                double xv = x[t * n + i], yv = y[t * n + i];
+                if (xv < lo_x || xv > hi_x || yv < lo_y || yv > hi_y) {
+                    first = t;
+                    break;
+                }
+            }
+    }
+    if (n >= 2 && first > 0 && m > 0) {
+        Py_ssize_t cap = n * (n - 1) / 2, k = 0;
+        pi = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)cap);
+        pj = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)cap);
+        if (pi == NULL || pj == NULL) {
+            PyErr_NoMemory();
+            goto done;
+        }
+        const double base = 2.0 * r + touch, two_r = 2.0 * r;
+        for (Py_ssize_t i = 0; i < n; i++)
+            for (Py_ssize_t j = i + 1; j < n; j++) {
+                double dx = x[j] - x[i], dy = y[j] - y[i];
+                double reach = base + tr[i] + tr[j];
+                if (dx * dx + dy * dy < reach * reach) {
+                    pi[k] = i;
+                    pj[k] = j;
+                    k++;
+                }
+            }
+        for (Py_ssize_t t = 0; t < first; t++) {
+            const double *xt = x + t * n, *yt = y + t * n;
+            int hit = 0;
+            for (Py_ssize_t q = 0; q < k; q++) {
+                double ux = xt[pj[q]] - xt[pi[q]], uy = yt[pj[q]] - yt[pi[q]];
+                if (sqrt(ux * ux + uy * uy) - two_r < touch) {
+                    hit = 1;
+                    break;
+                }
+            }
+            if (hit) {
+                first = t;
+                break;
+            }
+        }
+    }
+    result = PyLong_FromSsize_t(first);
+done:
+    PyMem_Free(pi); PyMem_Free(pj);
+    PyBuffer_Release(&xb); PyBuffer_Release(&yb); PyBuffer_Release(&tb);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
@@ -662,6 +738,7 @@ static PyMethodDef methods[] = {
     {"ray_bodies_min", ray_bodies_min, METH_VARARGS, "Proximity beams against the other robots' bodies."},
     {"rab_pairs", rab_pairs, METH_VARARGS, "The range-and-bearing readings of every robot."},
     {"radio_direct", radio_direct, METH_VARARGS, "A tick's clean radio broadcasts into the receivers' inboxes."},
+    {"first_touch_robots", first_touch_robots, METH_VARARGS, "The first substep a robot may touch the arena or another robot."},
     {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},
     {NULL, NULL, 0, NULL},
 };

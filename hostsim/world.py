@@ -22,7 +22,7 @@ from typing import Sequence, Union
 
 import numpy as np
 
-from hostsim._kernels import ray_segments_min
+from hostsim._kernels import first_touch_robots, ray_segments_min
 from hostsim.motion import Motion, make_motion
 from hostsim.rays import RAY_EPS_M, ray_circles
 
@@ -306,14 +306,12 @@ class World:
         if m == 0 or x.shape[1] == 0:
             return None
         r = float(body_radius_m)
-        travel = np.asarray(travel_m, dtype=np.float64)
-        first = m
-        if self.arena is not None:
-            xmin, ymin, xmax, ymax = self.arena
-            lim = r + TOUCH_M
-            near = (x < xmin + lim) | (x > xmax - lim) | (y < ymin + lim) | (y > ymax - lim)
-            first = _first_row(near.any(axis=1), first)
-        first = self._first_pair_touch(x, y, r, travel, first)
+        travel = np.ascontiguousarray(travel_m, dtype=np.float64)
+        xmin, ymin, xmax, ymax = self.arena if self.arena is not None else (0.0, 0.0, 0.0, 0.0)
+        lim = r + TOUCH_M
+        first = first_touch_robots(np.ascontiguousarray(x, dtype=np.float64), np.ascontiguousarray(y, dtype=np.float64),
+                                   travel, m, x.shape[1], r, TOUCH_M, self.arena is not None,
+                                   xmin + lim, ymin + lim, xmax - lim, ymax - lim)
         if self.obstacles and first > 0:
             off = None
             if self._moving_k:
@@ -321,6 +319,17 @@ class World:
             first = self._first_circle_touch(x, y, r, travel, off, first)
             first = self._first_polygon_touch(x, y, r, travel, off, first)
         return None if first == m else first
+
+    def _first_robot_touch_reference(self, x, y, r, travel) -> int:
+        """first_touch's arena walls and robot pairs in numpy: the reference of the C kernel
+        first_touch calls (hostsim/_kernels.c ``first_touch_robots``; tests/test_world.py compares)."""
+        first = len(x)
+        if self.arena is not None:
+            xmin, ymin, xmax, ymax = self.arena
+            lim = r + TOUCH_M
+            near = (x < xmin + lim) | (x > xmax - lim) | (y < ymin + lim) | (y > ymax - lim)
+            first = _first_row(near.any(axis=1), first)
+        return self._first_pair_touch(x, y, r, travel, first)
 
     @staticmethod
     def _first_pair_touch(x, y, r, travel, first) -> int:

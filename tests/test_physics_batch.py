@@ -11,7 +11,7 @@ from hostsim.kinematics import diff_drive_steps, integrate_diff_drive
 from hostsim.motion import Velocity, Waypoints
 from hostsim.motors import AXIS_CLOSED_LOOP, WheelMotors
 from hostsim.spec import RobotSpec
-from hostsim.world import CollisionCounter, Circle, Polygon, World
+from hostsim.world import TOUCH_M, CollisionCounter, Circle, Polygon, World
 
 SPEC = RobotSpec()
 R = SPEC.body_radius_m
@@ -224,3 +224,32 @@ def test_the_c_rab_encoder_rounds_and_clips_as_numpy_does():
             assert data[off[i]:off[i + 1]] == encode_rab(ids[sl], r[sl], b[sl], anonymous)
     with pytest.raises(ValueError):
         encode_rab_all(ids[:256], r[:256], b[:256], np.array([256]))
+
+
+@pytest.mark.parametrize("arena", [None, (-2.0, -2.0, 2.0, 2.0)])
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 40), m=st.integers(1, 12),
+       spread=st.sampled_from([0.3, 1.0, 2.3]), jitter=st.sampled_from([0.002, 0.01, 0.05]))
+@example(seed=0, n=2, m=1, spread=0.3, jitter=0.002)
+def test_first_touch_robots_kernel_is_its_numpy_reference(arena, seed, n, m, spread, jitter):
+    """World.first_touch's arena and robot-pair search in C (first_touch_robots) names the same
+    row as the numpy formulation it replaced, on swarms packed tight to spread out, with
+    touching pairs, walls close by and travel bounds from none to loose."""
+    world = World(arena=arena)
+    rng = np.random.default_rng(seed)
+    start = rng.uniform(-spread, spread, (n, 2))
+    steps = rng.normal(0.0, jitter, (m, n, 2))
+    if n >= 2 and rng.random() < 0.5:                 # a still pair whose gap is TOUCH_M, give or take an ulp
+        start[1] = start[0] + [2 * R + TOUCH_M * rng.choice([1.0, 1.0 + 1e-12, 1.0 - 1e-12, 2.0]), 0.0]
+        steps[:, :2] = 0.0
+    if n >= 4 and rng.random() < 0.5:                 # a pair closing in, a candidate only by both travels
+        s = rng.uniform(0.001, 0.01)
+        start[3] = start[2] + [2 * R + TOUCH_M + 1.5 * m * s, 0.0]
+        steps[:, 2] = (s, 0.0)
+        steps[:, 3] = (-s, 0.0)
+    xs = start[None, :, 0] + np.cumsum(steps[..., 0], axis=0)
+    ys = start[None, :, 1] + np.cumsum(steps[..., 1], axis=0)
+    travel = np.hypot(steps[..., 0], steps[..., 1]).sum(axis=0) * rng.choice([0.0, 1.0, 1.0, 3.0])
+    got = world.first_touch(xs, ys, R, [DT * (k + 1) for k in range(m)], travel)
+    ref = world._first_robot_touch_reference(xs, ys, R, travel)
+    assert (m if got is None else got) == ref
