@@ -286,6 +286,28 @@ done:
     return result;
 }
 
+/* The nearest hit of the ray o + t d on the segments a -> b (ray_segments_min's arithmetic), or inf. */
+static inline double segments_near(double ox, double oy, double dx, double dy, const double *a, const double *b,
+                                   Py_ssize_t ns, double eps)
+{
+    double near = INFINITY;
+    for (Py_ssize_t k = 0; k < ns; k++) {
+        double ex = b[2 * k] - a[2 * k], ey = b[2 * k + 1] - a[2 * k + 1];
+        double wx = a[2 * k] - ox, wy = a[2 * k + 1] - oy;
+        double denom = dx * ey - dy * ex;
+        if (denom == 0.0)
+            continue;
+        double t = (wx * ey - wy * ex) / denom;
+        double u = (wx * dy - wy * dx) / denom;
+        if (t >= -eps && u >= 0.0 && u <= 1.0) {
+            double v = t > 0.0 ? t : 0.0;         /* np.maximum(t, 0.0): +0.0 for -0.0 */
+            if (!(near <= v))                     /* np.min: the smaller */
+                near = v;
+        }
+    }
+    return near;
+}
+
 /* ray_segments_min(o, d, a, b, best, m, s, eps)
  * Lowers best (m,) to each ray's nearest hit on the segments: rays o + t d (o, d (m, 2)),
  * segments a -> b (a, b (s, 2)). hostsim.world._ray_segments' arithmetic: with e = b - a and
@@ -307,22 +329,7 @@ static PyObject *ray_segments_min(PyObject *self, PyObject *args)
     const double *a = (const double *)ab.buf, *b = (const double *)bb.buf;
     double *out = (double *)best.buf;
     for (Py_ssize_t i = 0; i < m; i++) {
-        double ox = o[2 * i], oy = o[2 * i + 1], dx = d[2 * i], dy = d[2 * i + 1];
-        double near = INFINITY;
-        for (Py_ssize_t k = 0; k < ns; k++) {
-            double ex = b[2 * k] - a[2 * k], ey = b[2 * k + 1] - a[2 * k + 1];
-            double wx = a[2 * k] - ox, wy = a[2 * k + 1] - oy;
-            double denom = dx * ey - dy * ex;
-            if (denom == 0.0)
-                continue;
-            double t = (wx * ey - wy * ex) / denom;
-            double u = (wx * dy - wy * dx) / denom;
-            if (t >= -eps && u >= 0.0 && u <= 1.0) {
-                double v = t > 0.0 ? t : 0.0;         /* np.maximum(t, 0.0): +0.0 for -0.0 */
-                if (!(near <= v))                     /* np.min: the smaller */
-                    near = v;
-            }
-        }
+        double near = segments_near(o[2 * i], o[2 * i + 1], d[2 * i], d[2 * i + 1], a, b, ns, eps);
         if (!(out[i] <= near))                        /* np.minimum(best, near) */
             out[i] = near;
     }
@@ -334,30 +341,10 @@ done:
     return result;
 }
 
-/* ray_bodies_min(p, origins, d, best, n, k, range_m, r, eps)
- * hostsim.sensors.ProximityRing._bodies: lowers best (n * k,) to the entry distance of each beam
- * into another robot's body. Robots p (n, 3); beam b of robot i starts at origins[i k + b] on its
- * rim, direction d[i k + b]. For each pair (i, j), j != i, in row-major order, closer than
- * range_m + 2 r + 1e-9: only the beams within asin(r / |v|) + 1e-7 of j's bearing are tested,
- * with ray_circle_pairs' arithmetic (entry root c / (root - b), hit when b < 0, disc >= 0,
- * t >= -eps, reading max(t, 0)), each beam's best lowered in that order (np.minimum.at). */
-static PyObject *ray_bodies_min(PyObject *self, PyObject *args)
+/* ray_bodies_min's work on raw arrays (the kernel below and proximity_ring). */
+static void bodies_min(const double *p, const double *o, const double *d, double *best, Py_ssize_t n, Py_ssize_t k,
+                       double range_m, double r, double eps)
 {
-    Py_buffer pb, ob, db, bb;
-    Py_ssize_t n, k;
-    double range_m, r, eps;
-    if (!PyArg_ParseTuple(args, "y*y*y*w*nnddd", &pb, &ob, &db, &bb, &n, &k, &range_m, &r, &eps))
-        return NULL;
-    PyObject *result = NULL;
-    if (check_len(&pb, 3 * n, 8, "p") || check_len(&ob, 2 * n * k, 8, "origins") ||
-        check_len(&db, 2 * n * k, 8, "d") || check_len(&bb, n * k, 8, "best"))
-        goto done;
-    if (k < 1) {
-        PyErr_SetString(PyExc_ValueError, "beams must be >= 1");
-        goto done;
-    }
-    const double *p = (const double *)pb.buf, *o = (const double *)ob.buf, *d = (const double *)db.buf;
-    double *best = (double *)bb.buf;
     const double step = TWO_PI / (double)k;
     const double reach = range_m + 2.0 * r + 1e-9, reach2 = reach * reach, r2 = r * r;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -387,10 +374,100 @@ static PyObject *ray_bodies_min(PyObject *self, PyObject *args)
             }
         }
     }
+}
+
+/* ray_bodies_min(p, origins, d, best, n, k, range_m, r, eps)
+ * hostsim.sensors.ProximityRing._bodies: lowers best (n * k,) to the entry distance of each beam
+ * into another robot's body. Robots p (n, 3); beam b of robot i starts at origins[i k + b] on its
+ * rim, direction d[i k + b]. For each pair (i, j), j != i, in row-major order, closer than
+ * range_m + 2 r + 1e-9: only the beams within asin(r / |v|) + 1e-7 of j's bearing are tested,
+ * with ray_circle_pairs' arithmetic (entry root c / (root - b), hit when b < 0, disc >= 0,
+ * t >= -eps, reading max(t, 0)), each beam's best lowered in that order (np.minimum.at). */
+static PyObject *ray_bodies_min(PyObject *self, PyObject *args)
+{
+    Py_buffer pb, ob, db, bb;
+    Py_ssize_t n, k;
+    double range_m, r, eps;
+    if (!PyArg_ParseTuple(args, "y*y*y*w*nnddd", &pb, &ob, &db, &bb, &n, &k, &range_m, &r, &eps))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&pb, 3 * n, 8, "p") || check_len(&ob, 2 * n * k, 8, "origins") ||
+        check_len(&db, 2 * n * k, 8, "d") || check_len(&bb, n * k, 8, "best"))
+        goto done;
+    if (k < 1) {
+        PyErr_SetString(PyExc_ValueError, "beams must be >= 1");
+        goto done;
+    }
+    bodies_min((const double *)pb.buf, (const double *)ob.buf, (const double *)db.buf, (double *)bb.buf,
+               n, k, range_m, r, eps);
     Py_INCREF(Py_None);
     result = Py_None;
 done:
     PyBuffer_Release(&pb); PyBuffer_Release(&ob); PyBuffer_Release(&db); PyBuffer_Release(&bb);
+    return result;
+}
+
+/* proximity_ring(p, cos_a, sin_a, seg_a, seg_b, out, n, k, ns, r, range_m, eps)
+ * hostsim.sensors.ProximityRing.read's geometry in a world without circles: beam b of robot i
+ * points along (cos_a, sin_a)[i k + b] (the cosine and sine of theta_i + 2 pi b / k, from numpy)
+ * and starts on the rim at (x_i + r cos, y_i + r sin); out (n * k,) gets range_m lowered to the
+ * nearest segment hit (World.raycast: ray_segments_min) and then to the nearest other body
+ * (ray_bodies_min), each as np.minimum. */
+static PyObject *proximity_ring(PyObject *self, PyObject *args)
+{
+    Py_buffer pb, cb, sb, ab, bb, outb;
+    Py_ssize_t n, k, ns;
+    double r, range_m, eps;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*y*w*nnnddd", &pb, &cb, &sb, &ab, &bb, &outb, &n, &k, &ns, &r,
+                          &range_m, &eps))
+        return NULL;
+    PyObject *result = NULL;
+    double *o = NULL, *d = NULL, *bodies = NULL;
+    Py_ssize_t m = n * k;
+    if (check_len(&pb, 3 * n, 8, "p") || check_len(&cb, m, 8, "cos_a") || check_len(&sb, m, 8, "sin_a") ||
+        check_len(&ab, 2 * ns, 8, "seg_a") || check_len(&bb, 2 * ns, 8, "seg_b") || check_len(&outb, m, 8, "out"))
+        goto done;
+    if (k < 1) {
+        PyErr_SetString(PyExc_ValueError, "beams must be >= 1");
+        goto done;
+    }
+    const double *p = (const double *)pb.buf, *ca = (const double *)cb.buf, *sa = (const double *)sb.buf;
+    const double *a = (const double *)ab.buf, *b = (const double *)bb.buf;
+    double *out = (double *)outb.buf;
+    o = PyMem_Malloc(sizeof(double) * (size_t)(2 * m + 1));
+    d = PyMem_Malloc(sizeof(double) * (size_t)(2 * m + 1));
+    bodies = PyMem_Malloc(sizeof(double) * (size_t)(m + 1));
+    if (o == NULL || d == NULL || bodies == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t i = 0; i < n; i++)
+        for (Py_ssize_t q = 0; q < k; q++) {
+            Py_ssize_t ray = i * k + q;
+            double c = ca[ray], sn = sa[ray];
+            d[2 * ray] = c;
+            d[2 * ray + 1] = sn;
+            o[2 * ray] = p[3 * i] + r * c;
+            o[2 * ray + 1] = p[3 * i + 1] + r * sn;
+            double best = range_m;
+            if (ns) {
+                double near = segments_near(o[2 * ray], o[2 * ray + 1], c, sn, a, b, ns, eps);
+                if (!(best <= near))
+                    best = near;
+            }
+            out[ray] = best;
+            bodies[ray] = INFINITY;
+        }
+    if (n >= 2)
+        bodies_min(p, o, d, bodies, n, k, range_m, r, eps);
+    for (Py_ssize_t ray = 0; ray < m; ray++)
+        out[ray] = np_min(out[ray], bodies[ray]);
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyMem_Free(o); PyMem_Free(d); PyMem_Free(bodies);
+    PyBuffer_Release(&pb); PyBuffer_Release(&cb); PyBuffer_Release(&sb); PyBuffer_Release(&ab);
+    PyBuffer_Release(&bb); PyBuffer_Release(&outb);
     return result;
 }
 
@@ -736,6 +813,7 @@ static PyMethodDef methods[] = {
     {"encode_status_frames", encode_status_frames, METH_VARARGS, "Every robot's motor-controller frames."},
     {"ray_segments_min", ray_segments_min, METH_VARARGS, "Rays against segments: the nearest hits."},
     {"ray_bodies_min", ray_bodies_min, METH_VARARGS, "Proximity beams against the other robots' bodies."},
+    {"proximity_ring", proximity_ring, METH_VARARGS, "Every robot's proximity beams against walls, edges and the other bodies."},
     {"rab_pairs", rab_pairs, METH_VARARGS, "The range-and-bearing readings of every robot."},
     {"radio_direct", radio_direct, METH_VARARGS, "A tick's clean radio broadcasts into the receivers' inboxes."},
     {"first_touch_robots", first_touch_robots, METH_VARARGS, "The first substep a robot may touch the arena or another robot."},

@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from hostsim.kinematics import wrap_angle
-from hostsim._kernels import rab_pairs, ray_bodies_min
+from hostsim._kernels import proximity_ring, rab_pairs, ray_bodies_min
 from hostsim.rays import RAY_EPS_M
 from hostsim.world import World
 
@@ -180,18 +180,33 @@ class ProximityRing:
         Robot i's noise comes from rngs[i]: one standard-normal draw per hit beam, in beam
         order; noisy readings are clipped to [0, range_m].
         """
-        p = np.asarray(poses, dtype=np.float64)
+        p = np.ascontiguousarray(poses, dtype=np.float64)
         n = len(p)
         angles = (p[:, 2, None] + self.beam_angles_rad[None, :]).reshape(-1)   # (N * beams,)
-        d = np.column_stack([np.cos(angles), np.sin(angles)])
-        origins = np.repeat(p[:, :2], self.beams, axis=0) + body_radius_m * d
-        dist = world.raycast(origins, angles, self.range_m)                  # obstacles, walls
-        # Every other body is a target too; a beam never sees its own body (it starts on that rim).
-        dist = np.minimum(dist, self._bodies(p, origins, d, body_radius_m)).reshape(n, self.beams)
+        segments = world.ray_segments()
+        if segments is None or n == 0:
+            dist = self._geometry(p, angles, world, body_radius_m)
+        else:                           # in C (hostsim/_kernels.c proximity_ring); _geometry its reference
+            dist = np.empty(n * self.beams)
+            a, b = segments
+            proximity_ring(p, np.cos(angles), np.sin(angles), a, b, dist, n, self.beams, len(a),
+                           float(body_radius_m), self.range_m, RAY_EPS_M)
+            dist = dist.reshape(n, self.beams)
         if self.noise_m > 0.0:
             _check_rngs(rngs, n)
             dist = self._noisy(dist, rngs)
         return dist
+
+    def _geometry(self, p: np.ndarray, angles: np.ndarray, world: World, body_radius_m: float) -> np.ndarray:
+        """read's noiseless readings (N, beams) in numpy and the C kernels of the parts: the
+        reference of proximity_ring, which read uses when the world has no circles (a test
+        compares), and read's path when it has."""
+        n = len(p)
+        d = np.column_stack([np.cos(angles), np.sin(angles)])
+        origins = np.repeat(p[:, :2], self.beams, axis=0) + body_radius_m * d
+        dist = world.raycast(origins, angles, self.range_m)                  # obstacles, walls
+        # Every other body is a target too; a beam never sees its own body (it starts on that rim).
+        return np.minimum(dist, self._bodies(p, origins, d, body_radius_m)).reshape(n, self.beams)
 
     def _bodies(self, p: np.ndarray, origins: np.ndarray, d: np.ndarray, r: float) -> np.ndarray:
         """(N * beams,) distance along each beam to the first other robot body (inf if none).

@@ -539,6 +539,13 @@ class World:
         hit[m] = crosses | inside
         return hit
 
+    def ray_segments(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The segments rays hit now, (S, 2) starts and ends (polygon edges, then the arena
+        walls), when they are all the world has (no circle): what ``raycast`` tests; else None."""
+        if len(self._circ_c):
+            return None
+        return self._ray_a, self._ray_b
+
     def raycast(self, origins: np.ndarray, angles: np.ndarray, max_range: float,
                 extra_circles: tuple[np.ndarray, float | np.ndarray] | None = None) -> np.ndarray:
         """Distance (M,) in m along each ray to the first obstacle, wall or extra circle.

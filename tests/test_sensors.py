@@ -262,3 +262,29 @@ def test_rab_readings_are_the_numpy_formulations_bit_for_bit():
         want = _read_flat_numpy(sensor, poses, [np.random.default_rng(s) for s in seeds], alive)
         for a, b in zip(got, want):
             assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
+
+
+@pytest.mark.parametrize("case", range(300))
+def test_the_proximity_ring_kernel_is_its_numpy_reference_bit_for_bit(case):
+    """ProximityRing.read in a world without circles (hostsim/_kernels.c proximity_ring) gives
+    exactly the readings of its numpy formulation (ProximityRing._geometry): swarms from one
+    robot to dense, robots touching each other and the walls, beams along a wall, polygons."""
+    rng = np.random.default_rng(7000 + case)
+    n = int(rng.choice([1, 2, 3, 8, 20]))
+    arena = None if case % 5 == 0 else (-1.5, -1.0, 1.5, 1.0)
+    obstacles = [] if case % 3 else [Polygon(((0.2, 0.2), (0.6, 0.25), (0.4, 0.7))),
+                                    Polygon(((-0.9, -0.6), (-0.5, -0.6), (-0.5, -0.2), (-0.9, -0.2)))]
+    world = World(obstacles, arena=arena)
+    r = 0.18
+    poses = np.column_stack([rng.uniform(-1.3, 1.3, n), rng.uniform(-0.8, 0.8, n), rng.uniform(-np.pi, np.pi, n)])
+    if n >= 2 and case % 2:
+        poses[1, :2] = poses[0, :2] + [2 * r, 0.0]            # touching bodies
+    if arena is not None and case % 4 == 1:
+        poses[0, 0] = arena[2] - r                            # on the wall
+        poses[0, 2] = rng.choice([0.0, np.pi / 2, np.pi])     # beams along and into it
+    beams = int(rng.choice([1, 3, 8, 24]))
+    ring = ProximityRing(beams=beams, range_m=float(rng.choice([0.1, 0.5, 3.0])))
+    got = ring.read(poses, world, r, None)
+    p = np.ascontiguousarray(poses)
+    ref = ring._geometry(p, (p[:, 2, None] + ring.beam_angles_rad[None, :]).reshape(-1), world, r)
+    assert got.shape == (n, beams) and got.tobytes() == ref.tobytes()
