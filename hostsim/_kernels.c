@@ -806,6 +806,123 @@ done:
     return result;
 }
 
+/* assemble_bundles(alive, status, status_size, rab, rab_off, prox, k, prox_base_id, per, extras,
+ *                  radio, clock, n) -> list of n bytes
+ * hostsim.sim.Simulator.sense's rx bundles on clean sensor links: robot i's bundle is its motor
+ * controllers' part status[i size:(i + 1) size], its range-and-bearing part
+ * rab[rab_off[i]:rab_off[i + 1]] (rab_off int64 (n + 1,)), its proximity frames (encoded here as
+ * devices.encode_proximity_all does: ceil(k / per) frames of id prox_base_id + f, dlc 2 per,
+ * each beam min(max(rint(1000 range), 0), 65535) as <u2, zeros past beam k; prox float64
+ * (n, k)), then extras[e][i] for each list of extras (pose, goal frames), radio[i] and clock;
+ * b"" for a robot not alive (alive: n bytes, 0 or 1). */
+static PyObject *assemble_bundles(PyObject *self, PyObject *args)
+{
+    Py_buffer al, st, rb, ro, pr, ck;
+    Py_ssize_t size, k, per, n;
+    long base;
+    PyObject *extras, *radio;
+    if (!PyArg_ParseTuple(args, "y*y*ny*y*y*nlnO!O!y*n", &al, &st, &size, &rb, &ro, &pr, &k, &base, &per,
+                          &PyList_Type, &extras, &PyList_Type, &radio, &ck, &n))
+        return NULL;
+    PyObject *out = NULL;
+    if (check_len(&al, n, 1, "alive") || check_len(&st, n * size, 1, "status") ||
+        check_len(&ro, n + 1, 8, "rab_off") || check_len(&pr, n * k, 8, "prox"))
+        goto done;
+    if (per < 1 || per > 4 || base < 0 || base > 0x7FF) {
+        PyErr_SetString(PyExc_ValueError, "bad proximity frame layout");
+        goto done;
+    }
+    Py_ssize_t ne = PyList_GET_SIZE(extras);
+    for (Py_ssize_t e = 0; e < ne; e++) {
+        PyObject *lst = PyList_GET_ITEM(extras, e);
+        if (!PyList_Check(lst) || PyList_GET_SIZE(lst) != n) {
+            PyErr_SetString(PyExc_ValueError, "extras: lists of n bytes");
+            goto done;
+        }
+    }
+    if (PyList_GET_SIZE(radio) != n) {
+        PyErr_SetString(PyExc_ValueError, "radio: a list of n bytes");
+        goto done;
+    }
+    const unsigned char *alive = (const unsigned char *)al.buf;
+    const int64_t *off = (const int64_t *)ro.buf;
+    const double *prox = (const double *)pr.buf;
+    const Py_ssize_t nf = (k + per - 1) / per, psize = nf * (3 + 2 * per);
+    out = PyList_New(n);
+    if (out == NULL)
+        goto done;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *b;
+        if (!alive[i]) {
+            b = PyBytes_FromStringAndSize(NULL, 0);
+        } else {
+            if (off[i] < 0 || off[i] > off[i + 1] || off[i + 1] > rb.len) {
+                PyErr_SetString(PyExc_ValueError, "rab_off out of range");
+                Py_CLEAR(out);
+                goto done;
+            }
+            Py_ssize_t total = size + (Py_ssize_t)(off[i + 1] - off[i]) + psize + ck.len;
+            PyObject *ri = PyList_GET_ITEM(radio, i);
+            if (!PyBytes_Check(ri)) {
+                PyErr_SetString(PyExc_TypeError, "radio: bytes");
+                Py_CLEAR(out);
+                goto done;
+            }
+            total += PyBytes_GET_SIZE(ri);
+            for (Py_ssize_t e = 0; e < ne; e++) {
+                PyObject *x = PyList_GET_ITEM(PyList_GET_ITEM(extras, e), i);
+                if (!PyBytes_Check(x)) {
+                    PyErr_SetString(PyExc_TypeError, "extras: bytes");
+                    Py_CLEAR(out);
+                    goto done;
+                }
+                total += PyBytes_GET_SIZE(x);
+            }
+            b = PyBytes_FromStringAndSize(NULL, total);
+            if (b != NULL) {
+                unsigned char *w = (unsigned char *)PyBytes_AS_STRING(b);
+                memcpy(w, (const char *)st.buf + i * size, (size_t)size);
+                w += size;
+                memcpy(w, (const char *)rb.buf + off[i], (size_t)(off[i + 1] - off[i]));
+                w += off[i + 1] - off[i];
+                for (Py_ssize_t f = 0; f < nf; f++) {
+                    long id = base + (long)f;
+                    *w++ = (unsigned char)(id & 0xFF);
+                    *w++ = (unsigned char)(id >> 8);
+                    *w++ = (unsigned char)(2 * per);
+                    for (Py_ssize_t q = 0; q < per; q++) {
+                        Py_ssize_t beam = f * per + q;
+                        double mm = 0.0;
+                        if (beam < k)
+                            mm = nearbyint(prox[i * k + beam] * 1000.0);   /* np.rint: ties to even */
+                        mm = np_min(np_max(mm, 0.0), 65535.0);            /* np.clip(mm, 0, 0xFFFF) */
+                        unsigned int v = (unsigned int)mm;
+                        *w++ = (unsigned char)(v & 0xFF);
+                        *w++ = (unsigned char)(v >> 8);
+                    }
+                }
+                for (Py_ssize_t e = 0; e < ne; e++) {
+                    PyObject *x = PyList_GET_ITEM(PyList_GET_ITEM(extras, e), i);
+                    memcpy(w, PyBytes_AS_STRING(x), (size_t)PyBytes_GET_SIZE(x));
+                    w += PyBytes_GET_SIZE(x);
+                }
+                memcpy(w, PyBytes_AS_STRING(ri), (size_t)PyBytes_GET_SIZE(ri));
+                w += PyBytes_GET_SIZE(ri);
+                memcpy(w, ck.buf, (size_t)ck.len);
+            }
+        }
+        if (b == NULL) {
+            Py_CLEAR(out);
+            goto done;
+        }
+        PyList_SET_ITEM(out, i, b);
+    }
+done:
+    PyBuffer_Release(&al); PyBuffer_Release(&st); PyBuffer_Release(&rb); PyBuffer_Release(&ro);
+    PyBuffer_Release(&pr); PyBuffer_Release(&ck);
+    return out;
+}
+
 static PyMethodDef methods[] = {
     {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
@@ -817,6 +934,7 @@ static PyMethodDef methods[] = {
     {"rab_pairs", rab_pairs, METH_VARARGS, "The range-and-bearing readings of every robot."},
     {"radio_direct", radio_direct, METH_VARARGS, "A tick's clean radio broadcasts into the receivers' inboxes."},
     {"first_touch_robots", first_touch_robots, METH_VARARGS, "The first substep a robot may touch the arena or another robot."},
+    {"assemble_bundles", assemble_bundles, METH_VARARGS, "Every robot's rx bundle on clean sensor links."},
     {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},
     {NULL, NULL, 0, NULL},
 };

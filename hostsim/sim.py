@@ -19,7 +19,7 @@ from bus import messages as m
 from bus.frames import pack
 from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
-from ._kernels import apply_plain
+from ._kernels import apply_plain, assemble_bundles
 from .faults import FaultPlan
 from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_goal_all, encode_proximity_all,
                       encode_radio_rx, encode_rab, encode_rab_all)
@@ -149,13 +149,12 @@ class Simulator:
         if faults is None:
             readings = self.rab.read_flat(self.poses, self.world, self.rab_rngs, alive=alive)
             rab_data, rab_off = encode_rab_all(*readings, anonymous=self.anonymous_rab)
-            rab = [rab_data[rab_off[i]:rab_off[i + 1]] for i in range(n)]
+            rab = None                              # robot i's: rab_data[rab_off[i]:rab_off[i + 1]]
         else:
             per_robot = faults.rab(self.rab.read(self.poses, self.world, self.rab_rngs, alive=alive))
             rab = [encode_rab(ids, ranges, bearings, self.anonymous_rab) for ids, ranges, bearings in per_robot]
             readings = _flatten_rab(per_robot)
         prox = self.prox.read(self.poses, self.world, self.spec.body_radius_m, self.prox_rngs)
-        prox_data, prox_size = encode_proximity_all(prox)
         radio = self._radio_frames()
         self.last = TickReadings(tick, self.t_s, *readings, prox, self._last_delivered,
                                  None if self.pose_noise is None else np.full((n, 3), np.nan))
@@ -167,16 +166,46 @@ class Simulator:
         if faults is not None:
             counts = faults.encoder_counts(counts)
         flat = self.board.status_all(heartbeat, counts)
-        if flat is None:
-            status = self.board.status_bundles(heartbeat, counts)
-        else:
-            data, size = flat
-            status = [data[i * size:(i + 1) * size] for i in range(n)]
         pose, goals = self.pose_noise is not None, bool(self.goals)
         goal_frames = self._goal_frames_all() if goals else None
         clean = self._sensor_clean
+        if clean and faults is None and flat is not None:
+            # The usual tick in one C call (hostsim/_kernels.c assemble_bundles); _assemble is its reference.
+            extras = []
+            if pose:
+                extras.append([self._pose_frames(i) if alive[i] else b"" for i in range(n)])
+            if goals:
+                extras.append(goal_frames)
+            bundles = assemble_bundles(alive.tobytes(), flat[0], flat[1], rab_data,
+                                       np.asarray(rab_off, dtype=np.int64), np.ascontiguousarray(prox),
+                                       prox.shape[1], m.PROXIMITY_BASE_ID, m.PROXIMITY_BEAMS_PER_FRAME,
+                                       extras, radio, clock, n)
+        else:
+            if rab is None:
+                rab = [rab_data[rab_off[i]:rab_off[i + 1]] for i in range(n)]
+            if flat is None:
+                status = self.board.status_bundles(heartbeat, counts)
+            else:
+                data, size = flat
+                status = [data[i * size:(i + 1) * size] for i in range(n)]
+            bundles = self._assemble(t, status, rab, prox, goal_frames, radio, clock)
+        live = int(alive.sum())
+        if clean and live:      # a clean link delivers every item at once: count them as its Link would
+            stats = self.link_stats["sensor"]
+            k = live * (3 + pose + goals)
+            stats.sent += k
+            stats.record_latency(0.0, k)
+        self.counters.bundles_out += live
+        return bundles
+
+    def _assemble(self, t: float, status: list, rab: list, prox: np.ndarray, goal_frames: list | None,
+                  radio: list[bytes], clock: bytes) -> list[bytes]:
+        """Every robot's rx bundle from its devices' parts, through its sensor link: sense's
+        general path, and the reference of assemble_bundles (tests/test_sim.py compares)."""
+        prox_data, prox_size = encode_proximity_all(prox)
+        pose, clean, alive = self.pose_noise is not None, self._sensor_clean, self.alive
         bundles = []
-        for i in range(n):
+        for i in range(self.n):
             if not alive[i]:
                 bundles.append(b"")
                 continue
@@ -185,7 +214,7 @@ class Simulator:
             items = [status[i], rab[i], prox_data[i * prox_size:(i + 1) * prox_size]]
             if pose:
                 items.append(self._pose_frames(i))
-            if goals:
+            if goal_frames is not None:
                 items.append(goal_frames[i])
             if not clean:
                 link = self.sensor_links[i]
@@ -195,13 +224,6 @@ class Simulator:
             items.append(radio[i])
             items.append(clock)
             bundles.append(b"".join(items))
-        live = int(alive.sum())
-        if clean and live:      # a clean link delivers every item at once: count them as its Link would
-            stats = self.link_stats["sensor"]
-            k = live * (3 + pose + goals)
-            stats.sent += k
-            stats.record_latency(0.0, k)
-        self.counters.bundles_out += live
         return bundles
 
     def goal_positions(self, t_s: float | None = None) -> np.ndarray:

@@ -265,3 +265,35 @@ def test_the_fast_path_equals_the_general_path_on_random_bundles():
         assert fast.apply(rid, payload, expect_tick=expect) == general.apply(rid, payload, expect_tick=expect)
         assert _state(fast) == _state(general), (trial, frames)
     assert fast.counters.stale > 50 and fast.board.rejected > 50 and fast.counters.radio_broadcasts > 500
+
+
+@pytest.mark.parametrize("seed", range(200))
+def test_bundles_assembled_in_c_are_the_general_paths(seed):
+    """sense's usual tick (hostsim/_kernels.c assemble_bundles) builds byte for byte the bundles
+    of its general path (Simulator._assemble): robots dead or alive, any beam count, readings
+    on rounding ties, beyond the frame's range and negative, extras (goal frames) and radio
+    parts of any length, empty ones included."""
+    from hostsim._kernels import assemble_bundles
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 12))
+    sim = make_sim([[float(i), 0.0, 0.0] for i in range(n)])
+    sim.alive[:] = rng.random(n) > 0.2
+    k = int(rng.choice([1, 3, 4, 5, 8, 13]))
+    prox = rng.uniform(-0.1, 70.0, (n, k))
+    ties = rng.random((n, k)) < 0.3
+    prox[ties] = (rng.integers(0, 3000, ties.sum()) + 0.5) / 1000.0
+    size = int(rng.integers(0, 40))
+    status = rng.bytes(n * size)
+    rab_len = rng.integers(0, 30, n)
+    rab_off = np.concatenate([[0], np.cumsum(rab_len)]).astype(np.int64)
+    rab = rng.bytes(int(rab_off[-1]))
+    goals = [rng.bytes(int(rng.integers(0, 25))) for _ in range(n)]
+    radio = [rng.bytes(int(rng.choice([0, 11, 37]))) for _ in range(n)]
+    clock = rng.bytes(11)
+    extras = [goals] if seed % 2 else []
+    got = assemble_bundles(sim.alive.tobytes(), status, size, rab, rab_off, np.ascontiguousarray(prox), k,
+                           m.PROXIMITY_BASE_ID, m.PROXIMITY_BEAMS_PER_FRAME, extras, radio, clock, n)
+    ref = sim._assemble(0.0, [status[i * size:(i + 1) * size] for i in range(n)],
+                        [rab[rab_off[i]:rab_off[i + 1]] for i in range(n)], prox, goals if extras else None,
+                        radio, clock)
+    assert got == ref
