@@ -51,51 +51,77 @@ static int check_len(Py_buffer *b, Py_ssize_t items, Py_ssize_t itemsize, const 
     return 0;
 }
 
-/* motor_substeps(out, target, alpha, dv_max, vmax, stop_eps, stopping, stuck, position, dt_s,
- *                n_steps, n_axes)
- * out (n_steps + 1, n_axes) float64: row 0 the velocities at the start, rows 1.. written.
- * Per substep: dv = (target - v) * alpha clipped to +-dv_max (np.maximum, then np.minimum);
- * v + dv clipped to +-vmax; an axis whose target is 0
- * (stopping) and slower than stop_eps stops; a stuck axis holds 0. position gains
- * 0.5 * (v_k + v_k+1) * dt_s per substep, in order (0.0 for a stuck axis). */
-static PyObject *motor_substeps(PyObject *self, PyObject *args)
+/* One axis a over n_steps substeps from out's row 0: dv = (tgt - v) * alpha clipped to +-dv_max
+ * (np.maximum, then np.minimum); v + dv clipped to +-vmax; an axis whose target is 0 (stop) and
+ * slower than stop_eps stops; a stuck axis (hold) holds 0. p[a] gains 0.5 * (v_k + v_k+1) * dt per
+ * substep, in order (0.0 for a stuck axis). Velocities into out's column a (rows 1..). */
+static inline void motor_axis(double *o, double *p, Py_ssize_t a, double tgt, int stop, int hold, double alpha,
+                              double dv_max, double vmax, double stop_eps, double dt, Py_ssize_t n_steps,
+                              Py_ssize_t n)
 {
-    Py_buffer out, target, stopping, stuck, position;
-    double alpha, dv_max, vmax, stop_eps, dt;
+    double v = o[a], pos = p[a];
+    for (Py_ssize_t k = 0; k < n_steps; k++) {
+        double dv = np_min(np_max((tgt - v) * alpha, -dv_max), dv_max);
+        double nv = np_min(np_max(v + dv, -vmax), vmax);
+        if (stop && fabs(nv) < stop_eps) nv = 0.0;
+        if (hold) {
+            nv = 0.0;
+            pos = pos + 0.0;
+        } else {
+            pos = pos + 0.5 * (v + nv) * dt;
+        }
+        o[(k + 1) * n + a] = nv;
+        v = nv;
+    }
+    p[a] = pos;
+}
+
+/* motor_run(out, setpoint, gain, axis_state, last_cmd, stuck, position, velocity, closed_code,
+ *           t_last, watchdog_s, alpha, dv_max, vmax, stop_eps, dt_s, n_steps, n_axes) -> bool
+ * hostsim.motors.WheelMotors.run's fast path whole: False, touching nothing, when some
+ * closed-loop axis (axis_state == closed_code) would see its watchdog expire by t_last
+ * (t_last - last_cmd > watchdog_s; only with n_steps > 0); else each axis follows the target
+ * gain * setpoint when closed loop, 0.0 otherwise (np.where), stopping when that target == 0.0,
+ * through motor_axis' recurrence (out row 0: the velocities now), and velocity takes the
+ * last row; True. axis_state int64, stuck bool, the rest float64, (n_axes,) each. */
+static PyObject *motor_run(PyObject *self, PyObject *args)
+{
+    Py_buffer out, sp, gn, st, lc, sk, pos, vel;
+    long long closed;
+    double t_last, wd, alpha, dv_max, vmax, stop_eps, dt;
     Py_ssize_t n_steps, n;
-    if (!PyArg_ParseTuple(args, "w*y*ddddy*y*w*dnn", &out, &target, &alpha, &dv_max, &vmax, &stop_eps,
-                          &stopping, &stuck, &position, &dt, &n_steps, &n))
+    if (!PyArg_ParseTuple(args, "w*y*y*y*y*y*w*w*Ldddddddnn", &out, &sp, &gn, &st, &lc, &sk, &pos, &vel,
+                          &closed, &t_last, &wd, &alpha, &dv_max, &vmax, &stop_eps, &dt, &n_steps, &n))
         return NULL;
     PyObject *result = NULL;
-    if (check_len(&out, (n_steps + 1) * n, 8, "out") || check_len(&target, n, 8, "target") ||
-        check_len(&stopping, n, 1, "stopping") || check_len(&stuck, n, 1, "stuck") ||
-        check_len(&position, n, 8, "position"))
+    if (check_len(&out, (n_steps + 1) * n, 8, "out") || check_len(&sp, n, 8, "setpoint") ||
+        check_len(&gn, n, 8, "gain") || check_len(&st, n, 8, "axis_state") || check_len(&lc, n, 8, "last_cmd") ||
+        check_len(&sk, n, 1, "stuck") || check_len(&pos, n, 8, "position") || check_len(&vel, n, 8, "velocity"))
         goto done;
-    double *o = (double *)out.buf, *p = (double *)position.buf;
-    const double *t = (const double *)target.buf;
-    const unsigned char *stop = (const unsigned char *)stopping.buf, *hold = (const unsigned char *)stuck.buf;
-    for (Py_ssize_t a = 0; a < n; a++) {
-        double v = o[a], pos = p[a], tgt = t[a];
-        for (Py_ssize_t k = 0; k < n_steps; k++) {
-            double dv = np_min(np_max((tgt - v) * alpha, -dv_max), dv_max);
-            double nv = np_min(np_max(v + dv, -vmax), vmax);
-            if (stop[a] && fabs(nv) < stop_eps) nv = 0.0;
-            if (hold[a]) {
-                nv = 0.0;
-                pos = pos + 0.0;
-            } else {
-                pos = pos + 0.5 * (v + nv) * dt;
+    double *o = (double *)out.buf, *p = (double *)pos.buf, *v = (double *)vel.buf;
+    const double *set = (const double *)sp.buf, *g = (const double *)gn.buf, *last = (const double *)lc.buf;
+    const int64_t *state = (const int64_t *)st.buf;
+    const unsigned char *hold = (const unsigned char *)sk.buf;
+    if (n_steps)
+        for (Py_ssize_t a = 0; a < n; a++)
+            if (state[a] == closed && t_last - last[a] > wd) {
+                Py_INCREF(Py_False);
+                result = Py_False;
+                goto done;
             }
-            o[(k + 1) * n + a] = nv;
-            v = nv;
-        }
-        p[a] = pos;
+    for (Py_ssize_t a = 0; a < n; a++)
+        o[a] = v[a];
+    for (Py_ssize_t a = 0; a < n; a++) {
+        double tgt = state[a] == closed ? g[a] * set[a] : 0.0;
+        motor_axis(o, p, a, tgt, tgt == 0.0, hold[a], alpha, dv_max, vmax, stop_eps, dt, n_steps, n);
     }
-    Py_INCREF(Py_None);
-    result = Py_None;
+    for (Py_ssize_t a = 0; a < n; a++)
+        v[a] = o[n_steps * n + a];
+    Py_INCREF(Py_True);
+    result = Py_True;
 done:
-    PyBuffer_Release(&out); PyBuffer_Release(&target); PyBuffer_Release(&stopping);
-    PyBuffer_Release(&stuck); PyBuffer_Release(&position);
+    PyBuffer_Release(&out); PyBuffer_Release(&sp); PyBuffer_Release(&gn); PyBuffer_Release(&st);
+    PyBuffer_Release(&lc); PyBuffer_Release(&sk); PyBuffer_Release(&pos); PyBuffer_Release(&vel);
     return result;
 }
 
@@ -924,7 +950,7 @@ done:
 }
 
 static PyMethodDef methods[] = {
-    {"motor_substeps", motor_substeps, METH_VARARGS, "The wheel motors' velocity recurrence over substeps."},
+    {"motor_run", motor_run, METH_VARARGS, "The wheel motors over a control tick's substeps, when no watchdog expires."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
     {"encode_rab_frames", encode_rab_frames, METH_VARARGS, "Every robot's RAB_READING bundle frames."},
     {"encode_status_frames", encode_status_frames, METH_VARARGS, "Every robot's motor-controller frames."},

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from hostsim._kernels import motor_substeps
+from hostsim._kernels import motor_run
 from hostsim.spec import RobotSpec
 
 AXIS_IDLE = 1
@@ -105,30 +105,28 @@ class WheelMotors:
         call; returns the wheel velocities after each substep, (S, N, 2) rad/s.
 
         Bit for bit what the calls to ``step`` give (a test checks): when no watchdog expires
-        within the substeps, every axis follows a constant target, so the velocity recurrence and
-        the trapezoid positions run per axis in compiled code (hostsim/_kernels.c), with the
-        same operations in the same order. Otherwise it calls ``step`` for each substep.
+        within the substeps, every axis follows a constant target, so the targets, the velocity
+        recurrence and the trapezoid positions run per axis in compiled code (hostsim/_kernels.c
+        ``motor_run``), with ``_integrate``'s operations in the same order. Otherwise it calls
+        ``step`` for each substep. The state arrays stay C-contiguous (N, 2) (views of them
+        stay live: they are updated in place).
         """
         if dt_s < 0.0:
             raise ValueError(f"dt_s must be >= 0, got {dt_s}")
         n_steps = len(times)
         out = np.empty((n_steps + 1,) + self.velocity_rad_s.shape)
-        out[0] = self.velocity_rad_s
-        closed = self.axis_state == AXIS_CLOSED_LOOP
-        if n_steps and (closed & (times[-1] - self.last_cmd_s > self.spec.watchdog_s)).any():
-            for k, t in enumerate(times):
-                self.step(dt_s, t)
-                out[k + 1] = self.velocity_rad_s
-            return out[1:]
         spec = self.spec
-        target = np.where(closed, self.gain * self.setpoint_rad_s, 0.0)
         tau = spec.motor_time_constant_s
         alpha = -math.expm1(-dt_s / tau) if tau > 0.0 else 1.0
-        if not (self.position_rad.flags.c_contiguous and self.stuck.flags.c_contiguous):
-            raise ValueError("position_rad and stuck must be C-contiguous (N, 2) arrays")
-        motor_substeps(out, target, alpha, spec.max_wheel_accel_rad_s2 * dt_s, spec.max_wheel_speed_rad_s,
-                       STOP_EPS_RAD_S, target == 0.0, self.stuck, self.position_rad, dt_s, n_steps, target.size)
-        self.velocity_rad_s[...] = out[-1]
+        if motor_run(out, self.setpoint_rad_s, self.gain, self.axis_state, self.last_cmd_s, self.stuck,
+                     self.position_rad, self.velocity_rad_s, AXIS_CLOSED_LOOP, times[-1] if n_steps else 0.0,
+                     spec.watchdog_s, alpha, spec.max_wheel_accel_rad_s2 * dt_s, spec.max_wheel_speed_rad_s,
+                     STOP_EPS_RAD_S, dt_s, n_steps, self.velocity_rad_s.size):
+            return out[1:]
+        out[0] = self.velocity_rad_s          # a watchdog expires within the substeps
+        for k, t in enumerate(times):
+            self.step(dt_s, t)
+            out[k + 1] = self.velocity_rad_s
         return out[1:]
 
     def encoder_counts(self) -> np.ndarray:

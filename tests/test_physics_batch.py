@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 
 from hostsim.kinematics import diff_drive_steps, integrate_diff_drive
 from hostsim.motion import Velocity, Waypoints
-from hostsim.motors import AXIS_CLOSED_LOOP, WheelMotors
+from hostsim.motors import AXIS_CLOSED_LOOP, STOP_EPS_RAD_S, WheelMotors
 from hostsim.spec import RobotSpec
 from hostsim.world import TOUCH_M, CollisionCounter, Circle, Polygon, World
 
@@ -27,6 +27,9 @@ def random_motors(rng, n, t0):
                 m.set_axis_state(i, w, AXIS_CLOSED_LOOP, t0 - rng.uniform(0.0, 0.3))
             m.set_velocity(i, w, rng.uniform(-14.0, 14.0) * (rng.random() > 0.1), t0 - rng.uniform(0.0, 0.3))
     m.velocity_rad_s[...] = rng.uniform(-12.0, 12.0, (n, 2)) * (rng.random((n, 2)) > 0.2)
+    slow = rng.random((n, 2)) < 0.2                   # about to stop (or not) at STOP_EPS_RAD_S
+    m.velocity_rad_s[slow] = STOP_EPS_RAD_S * rng.uniform(-3.0, 3.0, slow.sum())
+    m.setpoint_rad_s[slow & (rng.random((n, 2)) < 0.5)] = 0.0
     m.position_rad[...] = rng.uniform(-50.0, 50.0, (n, 2))
     m.stuck[...] = rng.random((n, 2)) < 0.05
     m.gain[...] = np.where(rng.random((n, 2)) < 0.1, 0.5, 1.0)
