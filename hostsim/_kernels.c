@@ -756,6 +756,47 @@ done:
     return result;
 }
 
+/* free_path(x, y, dx, dy, xs, ys, travel, m, n)
+ * hostsim.sim.Simulator._move's free motion over m substeps of n robots: xs, ys (m, n) the
+ * positions after each substep without collisions (x + dx[0], then + dx[1], ...: np.add.accumulate
+ * down the rows), travel (n,) the sum down the rows of hypot(dx, dy), row by row from row 0
+ * (np.hypot(dx, dy).sum(axis=0) when n >= 2; for n = 1 numpy sums the one contiguous column
+ * pairwise from 8 rows on, and the caller takes numpy's). x, y (n,); dx, dy (m, n); all float64. */
+static PyObject *free_path(PyObject *self, PyObject *args)
+{
+    Py_buffer xb, yb, dxb, dyb, xsb, ysb, tb;
+    Py_ssize_t m, n;
+    if (!PyArg_ParseTuple(args, "y*y*y*y*w*w*w*nn", &xb, &yb, &dxb, &dyb, &xsb, &ysb, &tb, &m, &n))
+        return NULL;
+    PyObject *result = NULL;
+    if (check_len(&xb, n, 8, "x") || check_len(&yb, n, 8, "y") || check_len(&dxb, m * n, 8, "dx") ||
+        check_len(&dyb, m * n, 8, "dy") || check_len(&xsb, m * n, 8, "xs") || check_len(&ysb, m * n, 8, "ys") ||
+        check_len(&tb, n, 8, "travel"))
+        goto done;
+    const double *x = (const double *)xb.buf, *y = (const double *)yb.buf;
+    const double *dx = (const double *)dxb.buf, *dy = (const double *)dyb.buf;
+    double *xs = (double *)xsb.buf, *ys = (double *)ysb.buf, *tr = (double *)tb.buf;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double px = x[j], py = y[j], t = 0.0;
+        for (Py_ssize_t s = 0; s < m; s++) {
+            double ddx = dx[s * n + j], ddy = dy[s * n + j];
+            double h = hypot(ddx, ddy);
+            t = s == 0 ? h : t + h;
+            px = px + ddx;
+            py = py + ddy;
+            xs[s * n + j] = px;
+            ys[s * n + j] = py;
+        }
+        tr[j] = t;
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    PyBuffer_Release(&xb); PyBuffer_Release(&yb); PyBuffer_Release(&dxb); PyBuffer_Release(&dyb);
+    PyBuffer_Release(&xsb); PyBuffer_Release(&ysb); PyBuffer_Release(&tb);
+    return result;
+}
+
 /* first_touch_robots(xs, ys, travel, m, n, r, touch, arena, lo_x, lo_y, hi_x, hi_y) -> row
  * hostsim.world.World.first_touch's arena walls and robot pairs over m substeps (rows) of n
  * robots' free-path positions xs, ys (m, n) float64, travel (n,) float64: the first row at which
@@ -959,6 +1000,7 @@ static PyMethodDef methods[] = {
     {"proximity_ring", proximity_ring, METH_VARARGS, "Every robot's proximity beams against walls, edges and the other bodies."},
     {"rab_pairs", rab_pairs, METH_VARARGS, "The range-and-bearing readings of every robot."},
     {"radio_direct", radio_direct, METH_VARARGS, "A tick's clean radio broadcasts into the receivers' inboxes."},
+    {"free_path", free_path, METH_VARARGS, "A control tick's free motion: positions after each substep, travel bounds."},
     {"first_touch_robots", first_touch_robots, METH_VARARGS, "The first substep a robot may touch the arena or another robot."},
     {"assemble_bundles", assemble_bundles, METH_VARARGS, "Every robot's rx bundle on clean sensor links."},
     {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},

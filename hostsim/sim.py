@@ -19,7 +19,7 @@ from bus import messages as m
 from bus.frames import pack
 from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
-from ._kernels import apply_plain, assemble_bundles
+from ._kernels import apply_plain, assemble_bundles, free_path
 from .faults import FaultPlan
 from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_goal_all, encode_proximity_all,
                       encode_radio_rx, encode_rab, encode_rab_all)
@@ -434,12 +434,18 @@ class Simulator:
         """Apply the substeps' displacements (S, N), resolving collisions where they may act."""
         world, r = self.world, self.spec.body_radius_m
         n_steps = len(times)
-        travel = np.hypot(dx, dy).sum(axis=0) if n_steps > 1 else np.hypot(dx[0], dy[0])
-        x, y = self.poses[:, 0], self.poses[:, 1]
+        x, y = np.ascontiguousarray(self.poses[:, 0]), np.ascontiguousarray(self.poses[:, 1])
+        # The free path from here and the travel bound (hostsim/_kernels.c free_path: numpy's
+        # np.add.accumulate down the rows, as below, and np.hypot(dx, dy).sum(axis=0)).
+        xs, ys, travel = np.empty(dx.shape), np.empty(dy.shape), np.empty(self.n)
+        free_path(x, y, np.ascontiguousarray(dx), np.ascontiguousarray(dy), xs, ys, travel, n_steps, self.n)
+        if self.n == 1 and n_steps > 1:        # numpy sums one contiguous column pairwise, not row by row
+            travel = np.hypot(dx, dy).sum(axis=0)
         k = 0
         while k < n_steps:
-            xs = np.add.accumulate(np.concatenate([x[None], dx[k:]]), axis=0)[1:]    # free path
-            ys = np.add.accumulate(np.concatenate([y[None], dy[k:]]), axis=0)[1:]
+            if k:                                          # after a contact: the free path from there
+                xs = np.add.accumulate(np.concatenate([x[None], dx[k:]]), axis=0)[1:]
+                ys = np.add.accumulate(np.concatenate([y[None], dy[k:]]), axis=0)[1:]
             j = world.first_touch(xs, ys, r, times[k:], travel)
             if j is None:
                 self.collisions.update(())

@@ -256,3 +256,22 @@ def test_first_touch_robots_kernel_is_its_numpy_reference(arena, seed, n, m, spr
     got = world.first_touch(xs, ys, R, [DT * (k + 1) for k in range(m)], travel)
     ref = world._first_robot_touch_reference(xs, ys, R, travel)
     assert (m if got is None else got) == ref
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 30), m=st.integers(1, 12))
+def test_free_path_kernel_is_its_numpy_formulation(seed, n, m):
+    """hostsim/_kernels.c free_path (Simulator._move's free motion and travel bound) is bit for
+    bit np.add.accumulate down the rows and np.hypot(dx, dy).sum(axis=0)."""
+    from hostsim._kernels import free_path
+    rng = np.random.default_rng(seed)
+    x, y = rng.uniform(-5, 5, n), rng.uniform(-5, 5, n)
+    dx = rng.normal(0.0, 0.01, (m, n)) * (rng.random((m, n)) > 0.2)
+    dy = rng.normal(0.0, 0.01, (m, n)) * (rng.random((m, n)) > 0.2)
+    xs, ys, travel = np.empty((m, n)), np.empty((m, n)), np.empty(n)
+    free_path(x, y, dx, dy, xs, ys, travel, m, n)
+    assert xs.tobytes() == np.add.accumulate(np.concatenate([x[None], dx]), axis=0)[1:].tobytes()
+    assert ys.tobytes() == np.add.accumulate(np.concatenate([y[None], dy]), axis=0)[1:].tobytes()
+    ref = np.hypot(dx, dy).sum(axis=0) if m > 1 else np.hypot(dx[0], dy[0])
+    if n >= 2 or m < 8:                   # one robot: numpy sums its column pairwise (_move uses numpy's)
+        assert travel.tobytes() == ref.tobytes()
