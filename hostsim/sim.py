@@ -123,9 +123,10 @@ class Simulator:
         self._tx_reassembly = m.Reassembler()
         self._rx_seq = [0] * n
         # The links inside each robot: firmware -> motor controllers, sensor boards -> firmware.
-        self.link_stats = {"motor": LinkStats("motor"), "sensor": LinkStats("sensor")}
-        self.motor_links = [Link(motor_link, link_rng(seed, LINK_MOTOR, i), self.link_stats["motor"]) for i in range(n)]
-        self.sensor_links = [Link(sensor_link, link_rng(seed, LINK_SENSOR, i), self.link_stats["sensor"]) for i in range(n)]
+        self._link_stats = {"motor": LinkStats("motor"), "sensor": LinkStats("sensor")}
+        self._wheels_pending = 0                    # motor frames a clean link delivered, not yet counted
+        self.motor_links = [Link(motor_link, link_rng(seed, LINK_MOTOR, i), self._link_stats["motor"]) for i in range(n)]
+        self.sensor_links = [Link(sensor_link, link_rng(seed, LINK_SENSOR, i), self._link_stats["sensor"]) for i in range(n)]
         self._sensor_clean = sensor_link.is_clean   # no impairment: items pass the link at once
         self._motor_clean = motor_link.is_clean
         self._outbox: list[tuple[int, bytes]] = []  # radio packets handed over, not yet on air
@@ -191,7 +192,7 @@ class Simulator:
             bundles = self._assemble(t, status, rab, prox, goal_frames, radio, clock)
         live = int(alive.sum())
         if clean and live:      # a clean link delivers every item at once: count them as its Link would
-            stats = self.link_stats["sensor"]
+            stats = self._link_stats["sensor"]
             k = live * (3 + pose + goals)
             stats.sent += k
             stats.record_latency(0.0, k)
@@ -344,10 +345,22 @@ class Simulator:
         self.last_done_tick[i] = tick
 
     def _wheels_delivered(self, wheels: int) -> None:
-        """Count ``wheels`` motor frames delivered at once by a clean motor link, as its Link would."""
-        stats = self.link_stats["motor"]
-        stats.sent += wheels
-        stats.record_latency(0.0, wheels)
+        """Count ``wheels`` motor frames delivered at once by a clean motor link, as its Link would
+        (summed over the tick's answers, then counted at once: ``link_stats``)."""
+        self._wheels_pending += wheels
+
+    @property
+    def link_stats(self) -> dict[str, LinkStats]:
+        """The robots' internal links' statistics ("motor", "sensor"), up to date. The motor
+        frames a clean link delivered since the last look are counted here in one go: their
+        latencies are all 0.0, so the summary is the same as counting them answer by answer."""
+        pending = self._wheels_pending
+        if pending:
+            self._wheels_pending = 0
+            stats = self._link_stats["motor"]
+            stats.sent += pending
+            stats.record_latency(0.0, pending)
+        return self._link_stats
 
     def _apply_plain(self, i: int, payload: bytes, expect_tick: int | None) -> bool | None:
         """``apply``'s fast path for the bundle every robot sends every tick: its two wheels'
