@@ -264,11 +264,16 @@ def test_rab_readings_are_the_numpy_formulations_bit_for_bit():
             assert a.dtype == b.dtype and a.tobytes() == b.tobytes()
 
 
-@pytest.mark.parametrize("case", range(300))
-def test_the_proximity_ring_kernel_is_its_numpy_reference_bit_for_bit(case):
+@pytest.mark.parametrize("first", range(0, 300, 50))
+def test_the_proximity_ring_kernel_is_its_numpy_reference_bit_for_bit(first):
     """ProximityRing.read in a world without circles (hostsim/_kernels.c proximity_ring) gives
     exactly the readings of its numpy formulation (ProximityRing._geometry): swarms from one
     robot to dense, robots touching each other and the walls, beams along a wall, polygons."""
+    for case in range(first, first + 50):
+        _check_proximity_ring_case(case)
+
+
+def _check_proximity_ring_case(case):
     rng = np.random.default_rng(7000 + case)
     n = int(rng.choice([1, 2, 3, 8, 20]))
     arena = None if case % 5 == 0 else (-1.5, -1.0, 1.5, 1.0)

@@ -267,12 +267,17 @@ def test_the_fast_path_equals_the_general_path_on_random_bundles():
     assert fast.counters.stale > 50 and fast.board.rejected > 50 and fast.counters.radio_broadcasts > 500
 
 
-@pytest.mark.parametrize("seed", range(200))
-def test_bundles_assembled_in_c_are_the_general_paths(seed):
+@pytest.mark.parametrize("first", range(0, 200, 50))
+def test_bundles_assembled_in_c_are_the_general_paths(first):
     """sense's usual tick (hostsim/_kernels.c assemble_bundles) builds byte for byte the bundles
     of its general path (Simulator._assemble): robots dead or alive, any beam count, readings
     on rounding ties, beyond the frame's range and negative, extras (goal frames) and radio
     parts of any length, empty ones included."""
+    for seed in range(first, first + 50):
+        _check_assembled_bundles(seed)
+
+
+def _check_assembled_bundles(seed):
     from hostsim._kernels import assemble_bundles
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 12))
