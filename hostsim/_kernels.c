@@ -990,6 +990,84 @@ done:
     return out;
 }
 
+/* goal_frames(poses, goals, n, g, range_m, can_id, range_scale, bearing_scale) -> list of n bytes
+ * hostsim.sim.Simulator._goal_frames_all with devices.encode_goal_all: robot i (poses (n, 3))
+ * sees goal k (goals (g, 2), where they are now) at dx = gx - x, dy = gy - y, range hypot(dx, dy),
+ * bearing atan2(sin(b), cos(b)) of b = atan2(dy, dx) - theta, when range <= range_m; its bundle
+ * part is one GOAL_READING frame (id can_id, 8 bytes: <u2 range min(max(rint(range_scale r), 0),
+ * 65535), <i2 bearing min(max(rint(bearing_scale b), -32767), 32767), index, count seen, <u2
+ * beacon) per goal seen, in goal order, or one frame of zeros when none is seen. */
+static PyObject *goal_frames(PyObject *self, PyObject *args)
+{
+    Py_buffer pb, gb;
+    Py_ssize_t n, g;
+    double range_m, rs, bs;
+    long can_id;
+    if (!PyArg_ParseTuple(args, "y*y*nndldd", &pb, &gb, &n, &g, &range_m, &can_id, &rs, &bs))
+        return NULL;
+    PyObject *out = NULL;
+    double *r = NULL, *b = NULL;
+    if (check_len(&pb, 3 * n, 8, "poses") || check_len(&gb, 2 * g, 8, "goals"))
+        goto done;
+    if (g > 255 || can_id < 0 || can_id > 0x7FF) {
+        PyErr_SetString(PyExc_ValueError, "goal_frames: at most 255 goals, a classic CAN id");
+        goto done;
+    }
+    const double *p = (const double *)pb.buf, *gp = (const double *)gb.buf;
+    r = PyMem_Malloc(sizeof(double) * (size_t)(g + 1));
+    b = PyMem_Malloc(sizeof(double) * (size_t)(g + 1));
+    if (r == NULL || b == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    out = PyList_New(n);
+    if (out == NULL)
+        goto done;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        Py_ssize_t seen = 0;
+        for (Py_ssize_t k = 0; k < g; k++) {
+            double dx = gp[2 * k] - p[3 * i], dy = gp[2 * k + 1] - p[3 * i + 1];
+            r[k] = hypot(dx, dy);
+            double a = atan2(dy, dx) - p[3 * i + 2];
+            b[k] = atan2(sin(a), cos(a));
+            seen += r[k] <= range_m;
+        }
+        Py_ssize_t frames = seen ? seen : 1;
+        PyObject *bytes = PyBytes_FromStringAndSize(NULL, frames * 11);
+        if (bytes == NULL) {
+            Py_CLEAR(out);
+            goto done;
+        }
+        unsigned char *w = (unsigned char *)PyBytes_AS_STRING(bytes);
+        memset(w, 0, (size_t)(frames * 11));
+        if (!seen) {
+            w[0] = (unsigned char)(can_id & 0xFF); w[1] = (unsigned char)(can_id >> 8); w[2] = 8;
+        }
+        Py_ssize_t idx = 0;
+        for (Py_ssize_t k = 0; k < g; k++) {
+            if (!(r[k] <= range_m))
+                continue;
+            double rm = np_min(np_max(nearbyint(r[k] * rs), 0.0), 65535.0);
+            double bq = np_min(np_max(nearbyint(b[k] * bs), -32767.0), 32767.0);
+            unsigned int ru = (unsigned int)rm;
+            int bi = (int)bq;
+            unsigned int bu = (unsigned int)(bi & 0xFFFF);
+            w[0] = (unsigned char)(can_id & 0xFF); w[1] = (unsigned char)(can_id >> 8); w[2] = 8;
+            w[3] = (unsigned char)(ru & 0xFF); w[4] = (unsigned char)(ru >> 8);
+            w[5] = (unsigned char)(bu & 0xFF); w[6] = (unsigned char)(bu >> 8);
+            w[7] = (unsigned char)idx; w[8] = (unsigned char)seen;
+            w[9] = (unsigned char)(k & 0xFF); w[10] = (unsigned char)(k >> 8);
+            w += 11;
+            idx++;
+        }
+        PyList_SET_ITEM(out, i, bytes);
+    }
+done:
+    PyMem_Free(r); PyMem_Free(b);
+    PyBuffer_Release(&pb); PyBuffer_Release(&gb);
+    return out;
+}
+
 static PyMethodDef methods[] = {
     {"motor_run", motor_run, METH_VARARGS, "The wheel motors over a control tick's substeps, when no watchdog expires."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
@@ -1003,6 +1081,7 @@ static PyMethodDef methods[] = {
     {"free_path", free_path, METH_VARARGS, "A control tick's free motion: positions after each substep, travel bounds."},
     {"first_touch_robots", first_touch_robots, METH_VARARGS, "The first substep a robot may touch the arena or another robot."},
     {"assemble_bundles", assemble_bundles, METH_VARARGS, "Every robot's rx bundle on clean sensor links."},
+    {"goal_frames", goal_frames, METH_VARARGS, "Every robot's goal-beacon frames."},
     {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},
     {NULL, NULL, 0, NULL},
 };

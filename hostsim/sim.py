@@ -19,7 +19,7 @@ from bus import messages as m
 from bus.frames import pack
 from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
-from ._kernels import apply_plain, assemble_bundles, free_path
+from ._kernels import apply_plain, assemble_bundles, free_path, goal_frames
 from .faults import FaultPlan
 from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_goal_all, encode_proximity_all,
                       encode_radio_rx, encode_rab, encode_rab_all)
@@ -234,8 +234,15 @@ class Simulator:
 
     def _goal_frames_all(self) -> list[bytes]:
         """Each robot's beacon receiver: every goal within goal_range_m, as range and bearing
-        (``devices.encode_goal_all``: GOAL_READING frames). The geometry of all
-        robots at once, element by element the arithmetic of one robot's (a test compares)."""
+        (GOAL_READING frames), all robots at once in C (hostsim/_kernels.c goal_frames), byte for
+        byte ``_goal_frames_reference`` (a test compares)."""
+        gp = np.ascontiguousarray(self.goal_positions(), dtype=np.float64)
+        return goal_frames(np.ascontiguousarray(self.poses), gp, self.n, len(gp), float(self.goal_range_m),
+                           m.GoalReading.CAN_ID, m.RANGE_SCALE, m.BEARING_SCALE)
+
+    def _goal_frames_reference(self) -> list[bytes]:
+        """_goal_frames_all in numpy (``devices.encode_goal_all``): the geometry of all robots at
+        once, element by element the arithmetic of one robot's (a test compares)."""
         gp = self.goal_positions()
         poses = self.poses
         dx = gp[:, 0] - poses[:, 0:1]                  # (n, G): goal minus robot

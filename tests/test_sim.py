@@ -153,6 +153,7 @@ def _goal_frames_one_by_one(sim, i):
 
 
 def test_goal_frames_of_all_robots_at_once_equal_one_by_one():
+    """Robots on a goal and exactly at the range, moving goals; the C kernel and the numpy path."""
     rng = np.random.default_rng(7)
     for trial in range(300):
         n, g = int(rng.integers(1, 12)), int(rng.integers(1, 5))
@@ -164,11 +165,16 @@ def test_goal_frames_of_all_robots_at_once_equal_one_by_one():
                 goals[-1]["position"] = [float(poses[1, 0]) + 5.0, float(poses[1, 1])]
         if trial % 5 == 0:
             goals[-1]["velocity"] = list(rng.uniform(-1, 1, 2))
+        if trial % 7 == 1:                     # a range of exactly 62.5 mm: rounding's tie, to even
+            poses[0, :2] = (0.5, 0.25)
+            goals[0] = {"position": [0.5625, 0.25]}
         sim = Simulator(n, RobotSpec(), World(), RangeBearingSensor(5.0), ProximityRing(8, 0.5), 5.0,
                         poses, 0.01, seed=1, goals=goals, goal_range_m=5.0)
         sim.poses[:] = poses                  # as drawn (the constructor separates touching robots)
         sim.t_s = float(rng.uniform(0, 20))
-        assert sim._goal_frames_all() == [_goal_frames_one_by_one(sim, i) for i in range(n)]
+        one_by_one = [_goal_frames_one_by_one(sim, i) for i in range(n)]
+        assert sim._goal_frames_all() == one_by_one           # in C (hostsim/_kernels.c goal_frames)
+        assert sim._goal_frames_reference() == one_by_one     # in numpy
 
 
 def _state(sim):
