@@ -1068,6 +1068,142 @@ done:
     return out;
 }
 
+/* radio_frames(due, alive, rx_seq, can_id, chunk, max_payload) -> list of bytes
+ * hostsim.sim.Simulator._radio_frames' loop: due[i] the (src, payload) copies robot i's radio
+ * hands over this tick; robot i's part is their RADIO_RX frames in that order (b"" when it is
+ * not alive or got none). Each distinct (src, payload) is encoded once (a dict, equality as
+ * Python's) with the sequence number rx_seq[src], which then steps by 1 mod 4 (rx_seq, a list,
+ * is updated); its frames as devices.encode_radio_rx writes them: fragments of ``chunk`` bytes
+ * (one, possibly empty, when the payload fits), each a frame header (id can_id, length 3 +
+ * fragment), the <u2 source, the fragment byte seq << 6 | index << 3 | (count - 1) (just
+ * seq << 6 for a single one) and the fragment. alive: n bytes. */
+static PyObject *radio_frames(PyObject *self, PyObject *args)
+{
+    PyObject *due, *rx_seq;
+    Py_buffer al;
+    long can_id;
+    Py_ssize_t chunk, max_payload;
+    if (!PyArg_ParseTuple(args, "O!y*O!lnn", &PyList_Type, &due, &al, &PyList_Type, &rx_seq, &can_id, &chunk,
+                          &max_payload))
+        return NULL;
+    PyObject *out = NULL, *cache = NULL, *frames = NULL;
+    Py_ssize_t n = PyList_GET_SIZE(due);
+    if (check_len(&al, n, 1, "alive"))
+        goto done;
+    if (chunk < 1 || chunk > 5 || can_id < 0 || can_id > 0x7FF) {
+        PyErr_SetString(PyExc_ValueError, "radio_frames: bad frame layout");
+        goto done;
+    }
+    const unsigned char *alive = (const unsigned char *)al.buf;
+    cache = PyDict_New();
+    out = PyList_New(n);
+    if (cache == NULL || out == NULL)
+        goto fail;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *items = PyList_GET_ITEM(due, i);
+        if (!PyList_Check(items)) {
+            PyErr_SetString(PyExc_TypeError, "radio_frames: due is a list of lists");
+            goto fail;
+        }
+        Py_ssize_t k = PyList_GET_SIZE(items);
+        if (!k || !alive[i]) {
+            PyObject *e = PyBytes_FromStringAndSize(NULL, 0);
+            if (e == NULL)
+                goto fail;
+            PyList_SET_ITEM(out, i, e);
+            continue;
+        }
+        frames = PyList_New(k);
+        if (frames == NULL)
+            goto fail;
+        for (Py_ssize_t q = 0; q < k; q++) {
+            PyObject *item = PyList_GET_ITEM(items, q);
+            PyObject *frame = PyDict_GetItemWithError(cache, item);       /* borrowed */
+            if (frame == NULL) {
+                if (PyErr_Occurred())
+                    goto fail;
+                if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 2 || !PyBytes_Check(PyTuple_GET_ITEM(item, 1))) {
+                    PyErr_SetString(PyExc_TypeError, "radio_frames: items are (src, payload bytes)");
+                    goto fail;
+                }
+                Py_ssize_t src = PyLong_AsSsize_t(PyTuple_GET_ITEM(item, 0));
+                if (src == -1 && PyErr_Occurred())
+                    goto fail;
+                if (src < 0 || src >= PyList_GET_SIZE(rx_seq) || src > 0xFFFF) {
+                    PyErr_SetString(PyExc_ValueError, "radio_frames: a source outside rx_seq");
+                    goto fail;
+                }
+                PyObject *payload = PyTuple_GET_ITEM(item, 1);
+                Py_ssize_t len = PyBytes_GET_SIZE(payload);
+                if (len > max_payload) {
+                    PyErr_Format(PyExc_ValueError, "radio payload of %zd bytes exceeds %zd", len, max_payload);
+                    goto fail;
+                }
+                long seq = PyLong_AsLong(PyList_GET_ITEM(rx_seq, src));
+                if (seq == -1 && PyErr_Occurred())
+                    goto fail;
+                PyObject *next = PyLong_FromLong((seq + 1) & 3);
+                if (next == NULL || PyList_SetItem(rx_seq, src, next) < 0)    /* steals next */
+                    goto fail;
+                Py_ssize_t count = len <= chunk ? 1 : (len + chunk - 1) / chunk;
+                PyObject *f = PyBytes_FromStringAndSize(NULL, 6 * count + len);
+                if (f == NULL)
+                    goto fail;
+                unsigned char *w = (unsigned char *)PyBytes_AS_STRING(f);
+                const unsigned char *pl = (const unsigned char *)PyBytes_AS_STRING(payload);
+                for (Py_ssize_t j = 0; j < count; j++) {
+                    Py_ssize_t part = count == 1 ? len : (j == count - 1 ? len - j * chunk : chunk);
+                    unsigned int fb = count == 1 ? (unsigned int)((seq & 3) << 6)
+                                                 : (unsigned int)(((seq & 3) << 6) | (j << 3) | (count - 1));
+                    w[0] = (unsigned char)(can_id & 0xFF); w[1] = (unsigned char)(can_id >> 8);
+                    w[2] = (unsigned char)(3 + part);
+                    w[3] = (unsigned char)(src & 0xFF); w[4] = (unsigned char)(src >> 8);
+                    w[5] = (unsigned char)fb;
+                    memcpy(w + 6, pl + j * chunk, (size_t)part);
+                    w += 6 + part;
+                }
+                int bad = PyDict_SetItem(cache, item, f);
+                Py_DECREF(f);                            /* the cache holds it */
+                if (bad < 0)
+                    goto fail;
+                frame = f;
+            }
+            Py_INCREF(frame);
+            PyList_SET_ITEM(frames, q, frame);
+        }
+        PyObject *joined;
+        if (k == 1) {
+            joined = PyList_GET_ITEM(frames, 0);
+            Py_INCREF(joined);
+        } else {
+            Py_ssize_t total = 0;
+            for (Py_ssize_t q = 0; q < k; q++)
+                total += PyBytes_GET_SIZE(PyList_GET_ITEM(frames, q));
+            joined = PyBytes_FromStringAndSize(NULL, total);
+            if (joined != NULL) {
+                char *w = PyBytes_AS_STRING(joined);
+                for (Py_ssize_t q = 0; q < k; q++) {
+                    PyObject *f = PyList_GET_ITEM(frames, q);
+                    memcpy(w, PyBytes_AS_STRING(f), (size_t)PyBytes_GET_SIZE(f));
+                    w += PyBytes_GET_SIZE(f);
+                }
+            }
+        }
+        Py_CLEAR(frames);
+        if (joined == NULL)
+            goto fail;
+        PyList_SET_ITEM(out, i, joined);
+    }
+    goto done;
+fail:
+    Py_CLEAR(out);
+done:
+    Py_XDECREF(frames);
+    Py_XDECREF(cache);
+    PyBuffer_Release(&al);
+    return out;
+}
+
 static PyMethodDef methods[] = {
     {"motor_run", motor_run, METH_VARARGS, "The wheel motors over a control tick's substeps, when no watchdog expires."},
     {"diff_drive_substeps", diff_drive_substeps, METH_VARARGS, "Differential-drive arcs over substeps."},
@@ -1082,6 +1218,7 @@ static PyMethodDef methods[] = {
     {"first_touch_robots", first_touch_robots, METH_VARARGS, "The first substep a robot may touch the arena or another robot."},
     {"assemble_bundles", assemble_bundles, METH_VARARGS, "Every robot's rx bundle on clean sensor links."},
     {"goal_frames", goal_frames, METH_VARARGS, "Every robot's goal-beacon frames."},
+    {"radio_frames", radio_frames, METH_VARARGS, "Every robot's RADIO_RX frames of the copies due."},
     {"apply_plain", apply_plain, METH_VARARGS, "A robot's usual tx bundle applied to its motor controllers."},
     {NULL, NULL, 0, NULL},
 };

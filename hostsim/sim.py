@@ -19,7 +19,7 @@ from bus import messages as m
 from bus.frames import pack
 from bus.impairments import Link, LinkSpec, LinkStats, link_rng
 
-from ._kernels import apply_plain, assemble_bundles, free_path, goal_frames
+from ._kernels import apply_plain, assemble_bundles, free_path, goal_frames, radio_frames
 from .faults import FaultPlan
 from .devices import (HEARTBEAT_PERIOD_S, MotorBoard, decode_tx, encode_goal_all, encode_proximity_all,
                       encode_radio_rx, encode_rab, encode_rab_all)
@@ -267,6 +267,13 @@ class Simulator:
         """Each robot's RADIO_RX frames: the copies the radio channel has due by now (in range
         when sent, through the channel's impairments), ids preserved, in a deterministic order."""
         due = self._last_delivered = self.radio.deliver(self.t_s)
+        # in C (hostsim/_kernels.c radio_frames); _radio_frames_reference is its reference
+        return radio_frames(due, self.alive.tobytes(), self._rx_seq, m.RadioRx.CAN_ID, m.RADIO_RX_CHUNK,
+                            m.MAX_RADIO_PAYLOAD)
+
+    def _radio_frames_reference(self, due: list) -> list[bytes]:
+        """_radio_frames' loop in Python (devices.encode_radio_rx), the reference of the C kernel
+        (tests/test_radio.py compares)."""
         cache: dict[tuple[int, bytes], bytes] = {}
         get, rx_seq = cache.get, self._rx_seq
         out = []

@@ -437,3 +437,38 @@ def test_clean_broadcast_many_equals_broadcasts_on_random_swarms():
                     b.broadcast(t, i, pl, poses, alive=alive)
             assert a.deliver(t) == b.deliver(t)
         assert a.counters() == b.counters()
+
+
+def test_radio_rx_frames_in_c_are_the_python_loops():
+    """Simulator._radio_frames (hostsim/_kernels.c radio_frames) against its Python loop
+    (_radio_frames_reference): random inboxes with copies heard by many, repeated payloads,
+    empty and full-size payloads, dead receivers; the frames and the sequence numbers after."""
+    from hostsim.sensors import ProximityRing, RangeBearingSensor
+    from hostsim.sim import Simulator
+    from hostsim.spec import RobotSpec
+    from bus import messages as m
+    rng = np.random.default_rng(11)
+    for trial in range(300):
+        n = int(rng.integers(1, 14))
+        sims = [Simulator(n, RobotSpec(), World(), RangeBearingSensor(5.0), ProximityRing(8, 0.5), 5.0,
+                          np.column_stack([np.arange(n), np.zeros(n), np.zeros(n)]).astype(float), 0.01, seed=1)
+                for _ in range(2)]
+        alive = rng.random(n) > 0.2
+        seq0 = rng.integers(0, 4, n).tolist()
+        for s in sims:
+            s.alive[:] = alive
+            s._rx_seq = list(seq0)
+        sent = [(int(rng.integers(0, n)), rng.bytes(int(rng.choice([0, 1, 5, 6, 23, m.MAX_RADIO_PAYLOAD]))))
+                for _ in range(int(rng.integers(0, 2 * n + 1)))]
+        due = [[sent[j] if rng.random() < 0.7 else (sent[j][0], bytes(sent[j][1]))     # equal, not the same object
+                for j in sorted(rng.choice(len(sent), int(rng.integers(0, len(sent) + 1)), replace=False))]
+               if sent else [] for _ in range(n)]
+        for s in sims:
+            s.radio.deliver = lambda t, due=due: [list(items) for items in due]
+        got = sims[0]._radio_frames()
+        ref = sims[1]._radio_frames_reference(sims[1].radio.deliver(0.0))
+        assert got == ref and sims[0]._rx_seq == sims[1]._rx_seq
+    with pytest.raises(ValueError, match="exceeds"):
+        sims[0].radio.deliver = lambda t: [[(0, bytes(m.MAX_RADIO_PAYLOAD + 1))]] + [[] for _ in range(n - 1)]
+        sims[0].alive[0] = True
+        sims[0]._radio_frames()
