@@ -16,6 +16,12 @@
  * broadcasts in the receivers' inboxes; apply_plain applies a robot's usual answer to its motor
  * controllers (the Python it replaced stays the reference: tests/test_sensors.py,
  * tests/test_radio.py, tests/test_sim.py).
+ * motor_run, free_path and first_touch_robots are a control tick's physics without contacts (the
+ * wheel motors, the free motion and its travel bound, the first substep a robot may touch the
+ * arena or another robot); proximity_ring the whole ring in a world without circles;
+ * assemble_bundles, goal_frames and radio_frames write every robot's rx bundle, goal-beacon and
+ * RADIO_RX frames. Each has its numpy or Python reference beside its caller, compared in
+ * tests/test_physics_batch.py, tests/test_sensors.py, tests/test_sim.py and tests/test_radio.py.
  *
  * Arrays arrive as C-contiguous buffers (float64, or bool as one byte); their sizes are checked
  * against the dimensions passed alongside.
