@@ -153,17 +153,7 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
     """(D_u, the candidates of UA before the cone test): D_u = the robots closer than the group
     range ``gr``; the candidates = the visible robots not connected to this robot by links
     shorter than ``gr`` (its own group, computed from its own readings: its local view of its
-    group), within ``half`` of G when there is a G, in pts order.
-
-    A breadth-first search from D_u over the robots not reached yet, the link test
-    (x_p - x_q)^2 + (y_p - y_q)^2 < gr^2 made only between robots in neighbouring cells of a grid
-    a little coarser than the range (robots two cells apart are farther than the range: the test
-    would fail); it stops early once no robot of the sector is left unreached (the others cannot
-    be candidates). The group, a connected component, does not depend on the order of the
-    search. ``q.s``: in the sector and not reached yet. Each cell's list holds the robots of the
-    cell and of its two neighbours along y (a strip of three), so a reached robot looks at three
-    lists for the 3 x 3 cells around it. The link test is (x_p - x_q) ** 2 + (y_p - y_q) ** 2 <
-    gr^2, decided as control.sensing.sure_bounds says."""
+    group), within ``half`` of G when there is a G, in pts order. The search: ``_reach``."""
     group = []
     rest = []
     for p in pts:
@@ -186,61 +176,80 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
             q.s = inside = abs(a - _PI) <= half
             need += inside
     if need and n_du:                                   # n_du > 0: the range is > 0
-        gr2 = gr * gr
-        lo2, hi2 = sure_bounds(gr2)                     # the link test's (the docstring)
-        inv = 1.0 / (gr * _CELL_MARGIN)                 # cells per metre
-        floor = math.floor
-        r_max = pts[-1].r                               # sorted: |x|, |y| <= r <= r_max
-        lo = floor(-r_max * inv) - 1                    # a margin of one empty cell all round
-        rows = floor(r_max * inv) - lo + 2
-        if rows * rows > _GRID_MAX_CELLS_PER_PT * len(pts) + 64:
-            return _outside_group_scan(group, n_du, rest, need, gr2)
-        base = lo * rows + lo
-        grid: list = [None] * (rows * rows)
-        for p in group:
-            p.c = floor(p.x * inv) * rows + floor(p.y * inv) - base
-        for q in rest:
-            q.c = c = floor(q.x * inv) * rows + floor(q.y * inv) - base
-            q.reached = False
-            cell = grid[c - 1]                          # the strips that hold q's cell
-            if cell is None:
-                grid[c - 1] = [q]
-            else:
-                cell.append(q)
-            cell = grid[c]
-            if cell is None:
-                grid[c] = [q]
-            else:
-                cell.append(q)
-            cell = grid[c + 1]
-            if cell is None:
-                grid[c + 1] = [q]
-            else:
-                cell.append(q)
-        for p in group:                                 # grows as robots are reached
-            if not need:
-                break
-            px, py = p.x, p.y
-            b = p.c
-            for cell in (grid[b - rows], grid[b], grid[b + rows]):
-                if cell is not None:
-                    for q in cell:
-                        if not q.reached:
-                            dx = px - q.x
-                            dy = py - q.y
-                            d2 = dx * dx + dy * dy
-                            if d2 < lo2 or ((d2 <= hi2 or d2 == _INF) and dx ** 2 + dy ** 2 < gr2):
-                                q.reached = True
-                                group.append(q)
-                                need -= q.s
-                                q.s = False
+        need = _reach(group, rest, need, gr, pts[-1].r, len(pts))
     return group[:n_du], ([q for q in rest if q.s] if need else [])
 
 
-def _outside_group_scan(group: list[Pt], n_du: int, rest: list[Pt], need: int,
-                        gr2: float) -> tuple[list[Pt], list[Pt]]:
-    """outside_group's search without the grid (readings spread too far for one): each reached
-    robot tests every robot not reached yet."""
+def _reach(group: list[Pt], rest: list[Pt], need: int, gr: float, r_max: float, n_pts: int) -> int:
+    """The search of outside_group and unification: ``group`` (D_u, not empty, range > 0) grows
+    by the robots of ``rest`` connected to it by links shorter than ``gr``; a reached robot's
+    ``q.s`` is cleared, and the search stops early once ``need`` (the number of robots of rest
+    with ``q.s`` set) reaches 0, the number it returns (0, or the count of those never reached:
+    the search then ran to the end). ``r_max``: the largest range of the readings, ``n_pts``
+    their number.
+
+    A breadth-first search from D_u over the robots not reached yet, the link test
+    (x_p - x_q)^2 + (y_p - y_q)^2 < gr^2 made only between robots in neighbouring cells of a grid
+    a little coarser than the range (robots two cells apart are farther than the range: the test
+    would fail); it stops early once no robot with ``q.s`` is left unreached (the others do not
+    matter to the callers). The group, a connected component, does not depend on the order of the
+    search. Each cell's list holds the robots of the cell and of its two neighbours along y (a
+    strip of three), so a reached robot looks at three lists for the 3 x 3 cells around it. The
+    link test is (x_p - x_q) ** 2 + (y_p - y_q) ** 2 < gr^2, decided as
+    control.sensing.sure_bounds says."""
+    gr2 = gr * gr
+    lo2, hi2 = sure_bounds(gr2)                         # the link test's (the docstring)
+    inv = 1.0 / (gr * _CELL_MARGIN)                     # cells per metre
+    floor = math.floor
+    lo = floor(-r_max * inv) - 1                        # a margin of one empty cell all round
+    rows = floor(r_max * inv) - lo + 2
+    if rows * rows > _GRID_MAX_CELLS_PER_PT * n_pts + 64:
+        return _reach_scan(group, rest, need, gr2)
+    base = lo * rows + lo
+    grid: list = [None] * (rows * rows)
+    for p in group:
+        p.c = floor(p.x * inv) * rows + floor(p.y * inv) - base
+    for q in rest:
+        q.c = c = floor(q.x * inv) * rows + floor(q.y * inv) - base
+        q.reached = False
+        cell = grid[c - 1]                              # the strips that hold q's cell
+        if cell is None:
+            grid[c - 1] = [q]
+        else:
+            cell.append(q)
+        cell = grid[c]
+        if cell is None:
+            grid[c] = [q]
+        else:
+            cell.append(q)
+        cell = grid[c + 1]
+        if cell is None:
+            grid[c + 1] = [q]
+        else:
+            cell.append(q)
+    for p in group:                                     # grows as robots are reached
+        if not need:
+            break
+        px, py = p.x, p.y
+        b = p.c
+        for cell in (grid[b - rows], grid[b], grid[b + rows]):
+            if cell is not None:
+                for q in cell:
+                    if not q.reached:
+                        dx = px - q.x
+                        dy = py - q.y
+                        d2 = dx * dx + dy * dy
+                        if d2 < lo2 or ((d2 <= hi2 or d2 == _INF) and dx ** 2 + dy ** 2 < gr2):
+                            q.reached = True
+                            group.append(q)
+                            need -= q.s
+                            q.s = False
+    return need
+
+
+def _reach_scan(group: list[Pt], rest: list[Pt], need: int, gr2: float) -> int:
+    """_reach's search without the grid (readings spread too far for one): each reached robot
+    tests every robot not reached yet."""
     k = 0
     while need and k < len(group):
         p = group[k]
@@ -255,19 +264,37 @@ def _outside_group_scan(group: list[Pt], n_du: int, rest: list[Pt], need: int,
             else:
                 keep.append(q)
         rest = keep
-    return group[:n_du], ([q for q in rest if q.s] if need else [])
+    return need
 
 
 def unification(pts: list[Pt], g: float | None, gr: float, half: float, sweep: float,
                 margin: float) -> tuple[Pt, Pt | None] | None:
     """(s1, s2) of seed 4.4's unification rule, or None when UA is empty: ``gr`` the group
     range, ``half`` the half-width of A(G), ``sweep`` the sweep step, ``margin`` the widening
-    of the group's cone each side."""
-    du, others = outside_group(pts, g, gr, half)
-    if not others:
-        return None
-    if not du:
-        return others[0], second(others[0], pts)
+    of the group's cone each side. ``pts`` sorted by range (D_u, the robots closer than gr, lead).
+
+    UA = the robots of outside_group's candidates (within ``half`` of G, not connected to this
+    robot's group) outside the group's widened cone, and only its first one (s1) is used: so
+    the cone, which depends on D_u alone, is found first (a robot surrounded by its group has
+    no UA: no search), and the group search (``_reach``) stops as soon as every robot in the
+    sector and outside the cone is reached (UA is then empty). Without D_u, UA is the
+    candidates: the robots in the sector."""
+    n_du = 0
+    for p in pts:                                       # sorted: D_u is a prefix
+        if not p.r < gr:
+            break
+        n_du += 1
+    if not n_du:
+        if g is None:
+            if not pts:
+                return None
+            s1 = pts[0]
+        else:
+            s1 = first_in_sector(pts, g, half)
+            if s1 is None:
+                return None
+        return s1, second(s1, pts)
+    du = pts[:n_du]
     if g is None:
         ref = du[0]
     else:
@@ -279,9 +306,26 @@ def unification(pts: list[Pt], g: float | None, gr: float, half: float, sweep: f
         return None                                   # surrounded by its group
     lo = rn.a - margin
     width = span + 2.0 * margin
-    ua = [p for p in others if math.fmod(p.a - lo + 4.0 * math.pi, _TWO_PI) > width]
-    if not ua:
+    rest = pts[n_du:]
+    fmod = math.fmod
+    need = 0
+    if g is None:
+        for q in rest:
+            q.s = out = fmod(q.a - lo + _FOUR_PI, _TWO_PI) > width
+            need += out
+    else:
+        for q in rest:
+            a = fmod(q.a - g + _PI, _TWO_PI)            # abs(wrap_angle(q.a - g)) <= half
+            if a <= 0.0:
+                a += _TWO_PI
+            q.s = out = abs(a - _PI) <= half and fmod(q.a - lo + _FOUR_PI, _TWO_PI) > width
+            need += out
+    if not need:
         return None
-    s1 = ua[0]
+    if not _reach(du, rest, need, gr, pts[-1].r, len(pts)):
+        return None
+    for s1 in rest:                                     # UA's first
+        if s1.s:
+            break
     s2 = rn if dist(s1, rn) + rn.r <= dist(s1, ln) + ln.r else ln
     return s1, s2
