@@ -361,7 +361,10 @@ class FishSchool(App):
             if sorted_exit and x > 0.0 and x >= budget * _GOV_MARGIN:
                 break
             cx, cy = p.x / r, p.y / r
-            c = max(sgn * cx, sgn * (cx * ct + cy * st))
+            c = sgn * cx                                 # c = max(sgn * cx, sgn * (...)), without the call
+            c2 = sgn * (cx * ct + cy * st)
+            if c2 > c:
+                c = c2
             if c > 1e-9:
                 x /= c                                   # = share * (p.r - contact) / c
                 if x < budget:                           # = min(budget, x)
@@ -370,9 +373,14 @@ class FishSchool(App):
         for hit in beams:
             if hit is not None:
                 cx, cy = hit[4], hit[5]                  # cos, sin of the beam's angle
-                c = max(sgn * cx, sgn * (cx * ct + cy * st))
+                c = sgn * cx                             # = max(sgn * cx, sgn * (...))
+                c2 = sgn * (cx * ct + cy * st)
+                if c2 > c:
+                    c = c2
                 if c > 1e-9:
-                    budget = min(budget, share_wall * (hit[1] - clear) / c)
+                    x = share_wall * (hit[1] - clear) / c
+                    if x < budget:                       # = min(budget, x)
+                        budget = x
         if budget == math.inf:
             return v
         if budget <= 0.0:

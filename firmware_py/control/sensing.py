@@ -130,7 +130,8 @@ def open_beams(prox, pmax: float, body: float, tol: float, pts: list[Pt], cache:
         if not (rho < pmax) or not isfinite(rho):     # no hit (or NaN)
             append(None)
             continue
-        rho = max(rho, 0.0)
+        if rho < 0.0:                                 # = max(rho, 0.0), without the call
+            rho = 0.0
         alpha, ca, sa = trig[b]
         rh = body + rho
         hx = rh * ca
