@@ -76,16 +76,19 @@ class DirectTransport(HostTransport):
         pass
 
 
-def run_inprocess(sc: Scenario, on_tick: Callable | None = None) -> tuple[HostResult, object, DirectTransport]:
+def run_inprocess(sc: Scenario, on_tick: Callable | None = None,
+                  transport: DirectTransport | None = None) -> tuple[HostResult, object, DirectTransport]:
     """Lockstep ``sc`` in this process; returns the host's result, the simulator and the transport.
     ``on_tick(tick, sim, apps)`` is called each tick once every robot has computed, before the
     physics moves them (sim.poses, sim.t_s: the snapshot the robots sensed); raising
-    ``StopRun`` from it ends the run there (the result then holds the ticks up to this one)."""
+    ``StopRun`` from it ends the run there (the result then holds the ticks up to this one).
+    ``transport``: a DirectTransport (or subclass) over ``sc``'s runtimes, made here by default."""
     if sc.run.clock != "lockstep":
         raise ValueError("the in-process runner is lockstep only")
     sim = build_simulator(sc)
     sim.set_telemetry(len(telemetry_names(sc)))
-    transport = DirectTransport([make_runtime(sc, i) for i in range(sc.run.robots)])
+    if transport is None:
+        transport = DirectTransport([make_runtime(sc, i) for i in range(sc.run.robots)])
     apps = [rt.app for rt in transport.runtimes]
     hook = None if on_tick is None else (lambda tick, s: on_tick(tick, s, apps))
     host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
@@ -113,19 +116,13 @@ def record_bundles(sc: Scenario) -> list[list[tuple[int, bytes]]]:
     """Every tick's rx bundles of ``sc``'s lockstep run, in the order the host sent them (robot
     ids ascending): what each robot's firmware receives in the multi-process run of the same
     scenario and seed, bit for bit (the two runs' trajectories are the same; a test checks)."""
-    if sc.run.clock != "lockstep":
-        raise ValueError("bundles are recorded from a lockstep run")
-    sim = build_simulator(sc)
-    sim.set_telemetry(len(telemetry_names(sc)))
     transport = RecordingTransport([make_runtime(sc, i) for i in range(sc.run.robots)])
     ticks: list[list[tuple[int, bytes]]] = []
 
-    def cut(tick: int, _sim) -> None:          # on_tick: this tick's bundles are all out
+    def cut(_tick: int, _sim, _apps) -> None:  # on_tick: this tick's bundles are all out
         ticks.append(transport.sent)
         transport.sent = []
-    host = Host(sim, transport, control_hz=sc.run.control_hz, duration_s=sc.run.duration_s,
-                clock="lockstep", deadline_s=sc.run.deadline_s, join_timeout_s=1.0, on_tick=cut)
-    host.run()
+    run_inprocess(sc, cut, transport)
     return ticks
 
 
