@@ -25,6 +25,8 @@ Sections (each prints its figures as it goes; ``--json`` prints them all as one 
 """
 from __future__ import annotations
 
+import functools
+import itertools
 import json
 import os
 import secrets
@@ -90,16 +92,8 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
             if not _wait(lambda: len(joined) == n, 120):
                 raise RuntimeError(f"only {len(joined)} of {n} echo robots joined")
             time.sleep(0.2)
-            t0 = 0.0
-            for k in range(ticks + 5):
-                if k == 5:
-                    t0 = time.perf_counter()            # 5 warm-up ticks
-                for i in range(n):
-                    transport.send(i, payload)
-                for _ in range(n):
-                    if transport.recv(5.0) is None:
-                        raise RuntimeError("an echo robot did not answer within 5 s")
-            return ticks * n / (time.perf_counter() - t0)
+            return _timed_ticks(transport, itertools.repeat([(i, payload) for i in range(n)], ticks + 5),
+                                "an echo robot")
         finally:
             transport.end_of_run()
             for p in procs:
@@ -107,6 +101,32 @@ def floor_ticks_per_s(n: int, ticks: int, rx_bytes: int | None = None) -> float:
                     p.wait(5)
                 except subprocess.TimeoutExpired:
                     p.kill()
+
+
+def _timed_ticks(transport: BundleTransport, ticks, who: str) -> float:
+    """Robot-ticks/s of a lockstep over ``ticks`` (per tick, the (robot id, bundle) to send): each
+    tick's bundles out, then all its answers in; timed after 5 warm-up ticks."""
+    t0, timed = time.perf_counter(), 0
+    for k, bundles in enumerate(ticks):
+        if k == 5:
+            t0, timed = time.perf_counter(), 0
+        for rid, bundle in bundles:
+            transport.send(rid, bundle)
+        for _ in bundles:
+            if transport.recv(5.0) is None:
+                raise RuntimeError(f"{who} did not answer tick {k} within 5 s")
+        timed += len(bundles)
+    return timed / (time.perf_counter() - t0)
+
+
+@functools.lru_cache(maxsize=4)
+def _recorded(name: str, duration_s: float, sets: tuple[str, ...]):
+    """(scenario, its lockstep's rx bundles per tick), recorded once per process (the bench's
+    repeats replay the same)."""
+    from .inprocess import record_bundles
+    from .scenario import load_scenario
+    sc = load_scenario(name, list(sets), {"run.duration_s": duration_s})
+    return sc, record_bundles(sc)
 
 
 def free_host_ticks_per_s(name: str, duration_s: float, *sets: str) -> tuple[float, int]:
@@ -117,11 +137,8 @@ def free_host_ticks_per_s(name: str, duration_s: float, *sets: str) -> tuple[flo
     configuration and waits for every answer each tick, simulating nothing. Between the floor
     (robots that compute nothing) and shoal: shoal/floor can never exceed this/floor, whatever the
     simulator costs. Timed as the floor is (after 5 warm-up ticks); returns (figure, N)."""
-    from .inprocess import record_bundles
     from .launcher import reap, spawn_robots, start_spawner
-    from .scenario import load_scenario
-    sc = load_scenario(name, list(sets), {"run.duration_s": duration_s})
-    ticks = record_bundles(sc)
+    sc, ticks = _recorded(name, duration_s, sets)
     n = sc.run.robots
     run_id = "f" + secrets.token_hex(5)
     endpoint = free_tcp_endpoint()
@@ -137,17 +154,7 @@ def free_host_ticks_per_s(name: str, duration_s: float, *sets: str) -> tuple[flo
             robots = spawn_robots(sc, run_id, endpoint, Path(d) / "logs", spawner, frozenset(), auth)
             if not _wait(lambda: len(joined) == n, 120):
                 raise RuntimeError(f"only {len(joined)} of {n} robots joined")
-            t0, timed = time.perf_counter(), 0
-            for k, bundles in enumerate(ticks):
-                if k == 5:
-                    t0, timed = time.perf_counter(), 0       # 5 warm-up ticks, as the floor's
-                for rid, bundle in bundles:
-                    transport.send(rid, bundle)
-                for _ in bundles:
-                    if transport.recv(5.0) is None:
-                        raise RuntimeError(f"a robot of {name} did not answer tick {k} within 5 s")
-                timed += len(bundles)
-            return timed / (time.perf_counter() - t0), n
+            return _timed_ticks(transport, ticks, f"a robot of {name}"), n
         finally:
             transport.end_of_run()
             reap(robots)
