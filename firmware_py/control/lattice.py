@@ -153,7 +153,9 @@ def outside_group(pts: list[Pt], g: float | None, gr: float,
     """(D_u, the candidates of UA before the cone test): D_u = the robots closer than the group
     range ``gr``; the candidates = the visible robots not connected to this robot by links
     shorter than ``gr`` (its own group, computed from its own readings: its local view of its
-    group), within ``half`` of G when there is a G, in pts order. The search: ``_reach``."""
+    group), within ``half`` of G when there is a G, in pts order. The search: ``_reach``. The
+    firmware's own path is ``unification``, which needs less of it; this whole answer is the rule
+    unification is tested against (tests/test_fish_fast_paths2.py)."""
     group = []
     rest = []
     for p in pts:
