@@ -103,10 +103,10 @@ def encode_proximity(ranges_m: np.ndarray) -> bytes:
 
 
 def encode_rab_all(ids: np.ndarray, ranges_m: np.ndarray, bearings_rad: np.ndarray, counts: np.ndarray,
-                   anonymous: bool = False) -> tuple[bytes, list[int]]:
+                   anonymous: bool = False) -> tuple[bytes, np.ndarray]:
     """``encode_rab`` for every robot at once. ids, ranges_m, bearings_rad (K,): all readings,
     robot by robot; counts (N,): readings of each robot. Returns one byte string and (N + 1,)
-    offsets: robot i's frames are ``data[off[i]:off[i + 1]]``, byte for byte ``encode_rab``'s
+    int64 offsets: robot i's frames are ``data[off[i]:off[i + 1]]``, byte for byte ``encode_rab``'s
     (written in C, hostsim/_kernels.c; a test compares the two)."""
     counts = np.ascontiguousarray(counts, dtype=np.int64)
     if counts.size and counts.max() > 255:
@@ -115,8 +115,8 @@ def encode_rab_all(ids: np.ndarray, ranges_m: np.ndarray, bearings_rad: np.ndarr
     data = encode_rab_frames(np.ascontiguousarray(ids, dtype=np.int64), np.ascontiguousarray(ranges_m, dtype=np.float64),
                              np.ascontiguousarray(bearings_rad, dtype=np.float64), counts, k, len(counts),
                              m.ANONYMOUS_ID if anonymous else -1, m.RabReading.CAN_ID, m.RANGE_SCALE, m.BEARING_SCALE)
-    off = [0]
-    off.extend((np.cumsum(np.maximum(counts, 1)) * RAB_DTYPE.itemsize).tolist())
+    off = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(np.maximum(counts, 1) * RAB_DTYPE.itemsize, out=off[1:])
     return data, off
 
 

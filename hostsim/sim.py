@@ -178,7 +178,7 @@ class Simulator:
             if goals:
                 extras.append(goal_frames)
             bundles = assemble_bundles(alive.tobytes(), flat[0], flat[1], rab_data,
-                                       np.asarray(rab_off, dtype=np.int64), np.ascontiguousarray(prox),
+                                       rab_off, np.ascontiguousarray(prox),
                                        prox.shape[1], m.PROXIMITY_BASE_ID, m.PROXIMITY_BEAMS_PER_FRAME,
                                        extras, radio, clock, n)
         else:
